@@ -1,0 +1,115 @@
+"""Discretization of continuous-time linear systems at a block's sample period.
+
+The book implements every controller digitally: a continuous design ``G(s)`` is
+turned into a difference equation at the sample period ``Ts`` (Tustin for the
+dirty derivative and the integrator). This module does that once, when a block
+is built, for the linear blocks in :mod:`blocks.dynamics`, and steps the result
+on batched signals.
+
+Methods (names as in :func:`scipy.signal.cont2discrete`, which does the work):
+
+``tustin``
+    Bilinear transform ``s = 2/Ts (z-1)/(z+1)`` (the book's choice).
+``zoh``
+    Exact for inputs held constant over each sample period.
+``backward_diff``
+    ``s = (z-1)/(Ts z)``.
+``forward_diff``
+    ``s = (z-1)/Ts`` (forward Euler); a strictly proper system stays strictly
+    proper, so the block breaks algebraic loops.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+METHODS = ("tustin", "zoh", "backward_diff", "forward_diff")
+
+#: Weight ``alpha`` of the generalized bilinear transform behind each method
+#: other than ``zoh`` (scipy's ``gbt``).
+_GBT_ALPHA = {"tustin": 0.5, "forward_diff": 0.0, "backward_diff": 1.0}
+
+
+@dataclass(frozen=True)
+class DiscreteSS:
+    """A discrete state-space system ``x[k+1] = A x[k] + B u[k]``, ``y[k] = C x[k] + D u[k]``.
+
+    Signals carry any number of leading dimensions (batch, channel): ``x`` has
+    shape ``(..., n)``, ``u`` ``(..., m)``, ``y`` ``(..., p)``.
+
+    Attributes
+    ----------
+    A, B, C, D : ndarray
+        Discrete matrices, shapes ``(n, n)``, ``(n, m)``, ``(p, n)``, ``(p, m)``.
+    E : ndarray
+        ``(n, n)`` map from a continuous state to the discrete state with the
+        same zero-input response (identity for ``zoh``, ``I - alpha Ts A_c``
+        for the bilinear family, whose realization scales the state).
+    """
+
+    A: np.ndarray
+    B: np.ndarray
+    C: np.ndarray
+    D: np.ndarray
+    E: np.ndarray
+
+    @property
+    def n_states(self) -> int:
+        return self.A.shape[0]
+
+    @property
+    def feedthrough(self) -> bool:
+        """Whether the output at step k depends on the input at step k."""
+        return bool(np.any(self.D != 0))
+
+    def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        y = x @ self.C.T
+        # Without feedthrough ``u`` may be a signal not computed yet this step.
+        if self.feedthrough:
+            y = y + u @ self.D.T
+        return y
+
+    def next_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
+        return x @ self.A.T + u @ self.B.T
+
+    def state_from_continuous(self, x0: np.ndarray) -> np.ndarray:
+        """Discrete state whose zero-input output sequence starts at ``C_c x0``."""
+        return x0 @ self.E.T
+
+    def steady_state(self) -> tuple[np.ndarray, np.ndarray]:
+        """State per unit constant input, ``(I - A)^-1 B``, and the DC gain.
+
+        Raises ``numpy.linalg.LinAlgError`` when the system has a pole at
+        ``z = 1`` (no steady state for a constant input).
+        """
+        x = np.linalg.solve(np.eye(self.n_states) - self.A, self.B)
+        return x, self.C @ x + self.D
+
+
+def discretize(A, B, C, D, Ts: float, method: str) -> DiscreteSS:
+    """Discretize ``x' = A x + B u``, ``y = C x + D u`` at period ``Ts`` with ``method``."""
+    from scipy.signal import cont2discrete
+
+    A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
+    n = A.shape[0]
+    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, D), Ts, method=method)
+    if method == "zoh":
+        E = np.eye(n)
+    else:
+        E = np.eye(n) - _GBT_ALPHA[method] * Ts * A
+    return DiscreteSS(Ad, Bd, Cd, Dd, E)
+
+
+def tf_realization(num: np.ndarray, den: np.ndarray):
+    """A state-space realization ``(A, B, C, D)`` of the proper SISO ``num(s)/den(s)``.
+
+    ``num`` and ``den`` are in descending powers of ``s`` without leading zeros;
+    a constant ``den`` gives a static gain with no state.
+    """
+    from scipy.signal import tf2ss
+
+    if len(den) == 1:
+        return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[0] / den[0]]])
+    return tf2ss(num, den)

@@ -1,0 +1,409 @@
+"""Load a diagram JSON file into checked, connected, scheduled block instances.
+
+Validation collects every problem it can find before failing: JSON syntax
+(line:column), the JSON Schema (``diagram.schema.json``), parameters, block
+types and their parameters, ports and connections, port widths, sample times,
+and algebraic loops. Each problem names its JSON path and the block, port or
+parameter. The format is documented in docs/diagram-format.md.
+"""
+
+from __future__ import annotations
+
+import difflib
+import json
+import math
+from dataclasses import dataclass, field
+from functools import cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from blocks.base import Block, BlockError, coerce_param
+from runner.errors import DiagramError, Problem
+from runner.registry import UnknownBlockType, resolve
+
+Port = tuple[str, str]  # (block id, port name)
+
+
+@dataclass
+class Response:
+    """A reference/output pair the run summary reports on."""
+
+    name: str
+    reference: Port
+    output: Port
+    effort: Port | None = None
+    limit: float | None = None
+    tr: float | None = None
+    tolerance: float | None = None
+
+
+@dataclass
+class Diagram:
+    """A loaded, valid diagram: block instances with resolved widths, wiring and order."""
+
+    file: Path
+    text: str
+    name: str
+    description: str
+    Ts: float
+    t_final: float
+    seed: int
+    parameters: dict[str, Any]
+    blocks: dict[str, Block]
+    types: dict[str, str]
+    rate: dict[str, int]
+    wiring: dict[Port, Port]
+    log: list[Port]
+    responses: list[Response]
+    order: list[str] = field(default_factory=list)
+
+    @property
+    def n_steps(self) -> int:
+        """Number of steps: samples are taken at k*Ts for k = 0..n_steps."""
+        return int(round(self.t_final / self.Ts))
+
+
+@cache
+def schema() -> dict:
+    """The diagram JSON Schema shipped with the package."""
+    return json.loads(Path(__file__).with_name("diagram.schema.json").read_text(encoding="utf-8"))
+
+
+def parse_override(text: str) -> tuple[str, Any]:
+    """``NAME=VALUE`` from ``--set``: VALUE is JSON if it parses, else an expression."""
+    name, sep, value = text.partition("=")
+    name = name.strip()
+    if not sep or not name:
+        raise DiagramError([Problem("--set", "", f"expected NAME=VALUE, got {text!r}")])
+    try:
+        return name, json.loads(value)
+    except json.JSONDecodeError:
+        return name, value.strip()
+
+
+def load(path: str | Path, *, overrides: dict[str, Any] | None = None, t_final: float | None = None,
+         seed: int | None = None, allow_user_blocks: bool = False) -> Diagram:
+    """Read, validate and schedule the diagram at ``path``; raise DiagramError with every problem."""
+    path = Path(path)
+    file = str(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as exc:
+        raise DiagramError([Problem(file, "", f"cannot read diagram: {exc.strerror or exc}")]) from None
+    except UnicodeDecodeError as exc:
+        raise DiagramError([Problem(file, "", f"diagram is not UTF-8 text: {exc.reason}")]) from None
+    try:
+        doc = json.loads(text)
+    except json.JSONDecodeError as exc:
+        raise DiagramError([Problem(file, "", f"invalid JSON at line {exc.lineno}:{exc.colno}: {exc.msg}")]) from None
+    return _Loader(file, path, text, doc, overrides or {}, allow_user_blocks).build(t_final, seed)
+
+
+class _Loader:
+    def __init__(self, file: str, path: Path, text: str, doc: Any, overrides: dict[str, Any], allow_user: bool):
+        self.file = file
+        self.path = path
+        self.text = text
+        self.doc = doc
+        self.overrides = overrides
+        self.allow_user = allow_user
+        self.problems: list[Problem] = []
+
+    def problem(self, json_path: str, message: str) -> None:
+        self.problems.append(Problem(self.file, json_path, message))
+
+    def fail_if_problems(self) -> None:
+        if self.problems:
+            raise DiagramError(self.problems)
+
+    # -- the stages ------------------------------------------------------------------
+    def build(self, t_final: float | None, seed: int | None) -> Diagram:
+        self.check_schema()
+        self.fail_if_problems()
+        doc = self.doc
+        Ts = float(doc["Ts"])
+        values = self.resolve_parameters()
+        blocks, types, rate = self.make_blocks(values, Ts)
+        wiring = self.connect(blocks)
+        log = self.log_ports(blocks)
+        responses = self.response_specs(blocks)
+        if blocks and not self.problems:
+            self.resolve_widths(blocks, wiring)
+        self.fail_if_problems()
+        from runner.schedule import AlgebraicLoop, schedule
+
+        try:
+            order = schedule(blocks, wiring)
+        except AlgebraicLoop as loop:
+            self.problem("$.connections", str(loop))
+        self.fail_if_problems()
+        t_end = float(doc["t_final"]) if t_final is None else float(t_final)
+        if t_end < 0 or not math.isfinite(t_end):
+            raise DiagramError([Problem(self.file, "$.t_final", f"t_final must be a finite number >= 0, got {t_end}")])
+        return Diagram(
+            file=self.path, text=self.text, name=doc["name"], description=doc.get("description", ""),
+            Ts=Ts, t_final=t_end, seed=int(doc.get("seed", 0) if seed is None else seed),
+            parameters=values, blocks=blocks, types=types, rate=rate, wiring=wiring, log=log,
+            responses=responses, order=order,
+        )
+
+    def check_schema(self) -> None:
+        from jsonschema import Draft202012Validator
+
+        validator = Draft202012Validator(schema())
+        for err in sorted(validator.iter_errors(self.doc), key=lambda e: list(map(str, e.absolute_path))):
+            self.problem(err.json_path, _schema_message(err))
+
+    def resolve_parameters(self) -> dict[str, Any]:
+        from runner.expr import ParameterError, resolve_parameters
+
+        declared = dict(self.doc.get("parameters", {}))
+        for name, value in self.overrides.items():
+            if name not in declared:
+                close = difflib.get_close_matches(name, declared, n=3)
+                hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+                self.problem("$.parameters", f"--set {name}: the diagram has no parameter '{name}'{hint}")
+            declared[name] = value
+        try:
+            return resolve_parameters(declared)
+        except ParameterError as exc:
+            self.problem(f"$.parameters.{exc.name}" if exc.name else "$.parameters", str(exc))
+            return {}
+
+    def make_blocks(self, values: dict[str, Any], Ts: float):
+        blocks: dict[str, Block] = {}
+        types: dict[str, str] = {}
+        rate: dict[str, int] = {}
+        for block_id, spec in self.doc["blocks"].items():
+            where = f"$.blocks.{block_id}"
+            try:
+                cls = resolve(spec["type"], allow_user_blocks=self.allow_user, search_dir=self.path.parent)
+            except UnknownBlockType as exc:
+                self.problem(f"{where}.type", f"block '{block_id}': {exc}")
+                continue
+            factor = self.sample_factor(block_id, spec, Ts)
+            params = self.block_params(block_id, cls, spec.get("params", {}), values)
+            if params is None or factor is None:
+                continue
+            try:
+                blocks[block_id] = cls(block_id, params, Ts * factor)
+            except BlockError as exc:
+                sub = f".params.{exc.param}" if exc.param else ""
+                self.problem(f"{where}{sub}", f"block '{block_id}' ({spec['type']}): {exc}")
+                continue
+            types[block_id] = spec["type"]
+            rate[block_id] = factor
+        return blocks, types, rate
+
+    def sample_factor(self, block_id: str, spec: dict, Ts: float) -> int | None:
+        if "sample_time" not in spec:
+            return 1
+        st = float(spec["sample_time"])
+        factor = round(st / Ts)
+        if factor < 1 or abs(factor * Ts - st) > 1e-9 * max(st, Ts):
+            self.problem(f"$.blocks.{block_id}.sample_time",
+                         f"block '{block_id}': sample_time {st:g} s is not an integer multiple of Ts = {Ts:g} s")
+            return None
+        return factor
+
+    def block_params(self, block_id: str, cls: type[Block], raw: dict, values: dict[str, Any]) -> dict | None:
+        from runner.expr import evaluate_parameter
+
+        where = f"$.blocks.{block_id}.params"
+        declared = cls.all_parameters()
+        ok = True
+        for name in raw:
+            if name not in declared:
+                close = difflib.get_close_matches(name, declared, n=3)
+                hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else \
+                    f" ({cls.type_name()} takes: {', '.join(declared) or 'no parameters'})"
+                self.problem(f"{where}.{name}", f"block '{block_id}' ({cls.type_name()}): unknown parameter '{name}'{hint}")
+                ok = False
+        for name, spec in declared.items():
+            if spec.required and name not in raw:
+                self.problem(where, f"block '{block_id}' ({cls.type_name()}): missing parameter '{name}'"
+                                    + (f" ({spec.description})" if spec.description else ""))
+                ok = False
+        params = {}
+        for name, value in raw.items():
+            if name not in declared:
+                continue
+            spec = declared[name]
+            try:
+                value = _evaluate(value, spec.kind, values, evaluate_parameter)
+                if spec.kind == "path":
+                    value = str((self.path.parent / value).resolve()) if isinstance(value, str) else value
+                params[name] = coerce_param(name, spec, value)
+            except (BlockError, ValueError, TypeError, ArithmeticError) as exc:
+                self.problem(f"{where}.{name}", f"block '{block_id}' ({cls.type_name()}): parameter '{name}': "
+                                                f"{_strip_param_prefix(str(exc), name)}")
+                ok = False
+        return params if ok else None
+
+    def port_ref(self, ref: str, blocks: dict[str, Block], direction: str, json_path: str) -> Port | None:
+        block_id, _, port = ref.partition(".")
+        if block_id not in blocks:
+            if block_id in self.doc["blocks"]:
+                return None  # the block itself is invalid, already reported
+            close = difflib.get_close_matches(block_id, self.doc["blocks"], n=3)
+            hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+            self.problem(json_path, f"'{ref}': no block '{block_id}'{hint}")
+            return None
+        blk = blocks[block_id]
+        ports = [p.name for p in (blk.output_ports if direction == "output" else blk.input_ports)]
+        other = [p.name for p in (blk.input_ports if direction == "output" else blk.output_ports)]
+        if not port:
+            if len(ports) == 1:
+                return block_id, ports[0]
+            self.problem(json_path, f"'{ref}': block '{block_id}' has {len(ports)} {direction}s "
+                                    f"({', '.join(ports) or 'none'}); name one as '{block_id}.<port>'")
+            return None
+        if port not in ports:
+            if port in other:
+                self.problem(json_path, f"'{ref}': '{port}' is an {'input' if direction == 'output' else 'output'} "
+                                        f"of block '{block_id}', expected an {direction}")
+            else:
+                close = difflib.get_close_matches(port, ports, n=3)
+                hint = f"did you mean {', '.join(map(repr, close))}?" if close else \
+                    f"its {direction}s: {', '.join(ports) or 'none'}"
+                self.problem(json_path, f"'{ref}': block '{block_id}' ({type(blk).type_name()}) has no "
+                                        f"{direction} port '{port}' ({hint})")
+            return None
+        return block_id, port
+
+    def connect(self, blocks: dict[str, Block]) -> dict[Port, Port]:
+        wiring: dict[Port, Port] = {}
+        first_seen: dict[Port, str] = {}
+        for i, conn in enumerate(self.doc.get("connections", [])):
+            where = f"$.connections[{i}]"
+            if isinstance(conn, list):
+                src_ref, dst_refs = conn[0], [conn[1]]
+            else:
+                src_ref, dst_refs = conn["from"], conn["to"] if isinstance(conn["to"], list) else [conn["to"]]
+            src = self.port_ref(src_ref, blocks, "output", where)
+            for dst_ref in dst_refs:
+                dst = self.port_ref(dst_ref, blocks, "input", where)
+                if dst is None or src is None:
+                    continue
+                if dst in wiring:
+                    self.problem(where, f"input '{dst[0]}.{dst[1]}' is driven twice: by "
+                                        f"'{'.'.join(wiring[dst])}' ({first_seen[dst]}) and by '{src[0]}.{src[1]}'")
+                    continue
+                wiring[dst] = src
+                first_seen[dst] = where
+        for block_id, blk in blocks.items():
+            for port in blk.input_ports:
+                if (block_id, port.name) not in wiring:
+                    self.problem("$.connections", f"input '{block_id}.{port.name}' is not connected")
+        return wiring
+
+    def log_ports(self, blocks: dict[str, Block]) -> list[Port]:
+        spec = self.doc.get("log", "all")
+        if spec == "all":
+            return [(b, p.name) for b, blk in blocks.items() for p in blk.output_ports]
+        if spec == "none":
+            return []
+        ports: list[Port] = []
+        for i, ref in enumerate(spec):
+            where = f"$.log[{i}]"
+            block_id, _, port = ref.partition(".")
+            if not port and block_id in blocks:
+                ports.extend((block_id, p.name) for p in blocks[block_id].output_ports)
+                continue
+            found = self.port_ref(ref, blocks, "output", where)
+            if found:
+                ports.append(found)
+        return list(dict.fromkeys(ports))
+
+    def response_specs(self, blocks: dict[str, Block]) -> list[Response]:
+        out = []
+        for i, spec in enumerate(self.doc.get("responses", [])):
+            where = f"$.responses[{i}]"
+            refs = {key: self.port_ref(spec[key], blocks, "output", f"{where}.{key}")
+                    for key in ("reference", "output", "effort") if key in spec}
+            if any(v is None for v in refs.values()):
+                continue
+            out.append(Response(
+                name=spec.get("name", f"{refs['output'][0]}.{refs['output'][1]}"),
+                reference=refs["reference"], output=refs["output"], effort=refs.get("effort"),
+                limit=spec.get("limit"), tr=spec.get("tr"), tolerance=spec.get("tolerance"),
+            ))
+        return out
+
+    def resolve_widths(self, blocks: dict[str, Block], wiring: dict[Port, Port]) -> None:
+        width: dict[Port, int | None] = {
+            (b, p.name): p.width for b, blk in blocks.items() for p in blk.output_ports}
+        failed: set[str] = set()
+        for _ in range(len(blocks) + 2):
+            changed = False
+            for block_id, blk in blocks.items():
+                if block_id in failed:
+                    continue
+                in_w = {p.name: width.get(wiring.get((block_id, p.name))) for p in blk.input_ports}
+                try:
+                    result = blk.infer_widths(in_w)
+                except BlockError as exc:
+                    port = f".{exc.port}" if exc.port else ""
+                    self.problem("$.connections", f"block '{block_id}{port}' ({type(blk).type_name()}): {exc}")
+                    failed.add(block_id)
+                    continue
+                for name, w in result.items():
+                    if w is not None and width[(block_id, name)] != w:
+                        width[(block_id, name)] = int(w)
+                        changed = True
+            if not changed:
+                break
+        if failed:
+            return
+        for block_id, blk in blocks.items():
+            for p in blk.input_ports:
+                src = wiring[(block_id, p.name)]
+                w = width[src]
+                if p.width is not None and w is not None and w != p.width:
+                    self.problem("$.connections", f"width mismatch: '{src[0]}.{src[1]}' (width {w}) drives "
+                                                  f"'{block_id}.{p.name}' (width {p.width})")
+                blk.in_width[p.name] = w if w is not None else p.width
+            for p in blk.output_ports:
+                w = width[(block_id, p.name)]
+                if w is None or w < 1:
+                    self.problem(f"$.blocks.{block_id}", f"cannot infer the width of output '{block_id}.{p.name}'")
+                else:
+                    blk.out_width[p.name] = w
+
+
+def _evaluate(value: Any, kind: str, values: dict[str, Any], evaluate_parameter) -> Any:
+    """A block parameter's JSON value with expression strings evaluated (numeric kinds only)."""
+    if kind in ("str", "path", "bool", "any"):
+        return value
+    if isinstance(value, str):
+        return evaluate_parameter(value, values)
+    if isinstance(value, list):
+        items = [_evaluate(v, kind, values, evaluate_parameter) for v in value]
+        return np.array(items, dtype=float) if items and all(np.ndim(v) == np.ndim(items[0]) for v in items) else items
+    return value
+
+
+def _strip_param_prefix(message: str, name: str) -> str:
+    prefix = f"parameter '{name}' "
+    return message[len(prefix):] if message.startswith(prefix) else message
+
+
+def _schema_message(err) -> str:
+    if err.validator == "additionalProperties":
+        extra = sorted(set(err.instance) - set(err.schema.get("properties", {})))
+        allowed = sorted(err.schema.get("properties", {}))
+        names = ", ".join(repr(e) for e in extra)
+        close = [c for e in extra for c in difflib.get_close_matches(e, allowed, n=1)]
+        hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else f" (allowed: {', '.join(allowed)})"
+        return f"unknown key {names}{hint}"
+    if err.validator == "required":
+        return err.message.replace("is a required property", "is missing (required)")
+    if err.validator == "pattern" and err.json_path.startswith("$.connections") or err.validator == "oneOf" \
+            and err.json_path.startswith("$.connections"):
+        return f"{json.dumps(err.instance)} is not a connection: use [\"block.port\", \"block.port\"] or " \
+               "{\"from\": \"block.port\", \"to\": [\"block.port\", ...]}"
+    if err.validator == "oneOf" and err.json_path.startswith("$.log"):
+        return f"{json.dumps(err.instance)} is not a log choice: use \"all\", \"none\" or a list of \"block.port\""
+    return err.message

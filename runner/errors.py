@@ -1,0 +1,38 @@
+"""Error types that carry where a problem is: file, JSON path, block, port, time."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One problem found in a diagram, at a JSON path such as ``$.blocks.sum1.params.K``."""
+
+    file: str
+    path: str
+    message: str
+
+    def __str__(self) -> str:
+        where = f"{self.file}: {self.path}" if self.path else self.file
+        return f"{where}: {self.message}"
+
+
+class DiagramError(Exception):
+    """A diagram that cannot run; holds every problem found (validation collects all)."""
+
+    def __init__(self, problems: list[Problem]):
+        self.problems = list(problems)
+        super().__init__("\n".join(str(p) for p in self.problems))
+
+
+class SimulationError(Exception):
+    """A run that stopped: a non-finite signal, a block failing, at a known step."""
+
+    def __init__(self, message: str, *, block: str | None = None, port: str | None = None,
+                 t: float | None = None, step: int | None = None):
+        super().__init__(message)
+        self.block = block
+        self.port = port
+        self.t = t
+        self.step = step

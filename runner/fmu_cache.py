@@ -1,0 +1,147 @@
+"""Open FMU files safely and extract each one once into a cache.
+
+An FMU is a zip archive. Before anything reads it, :func:`check_archive`
+rejects a file that is not a zip, a zip without ``modelDescription.xml``, and
+any entry that would land outside the extraction folder (a ``..`` component,
+an absolute path, a drive letter, a backslash separator).
+
+:func:`extract` unpacks an FMU into ``<cache>/<sha256 of the file>/``, where
+``<cache>`` is ``$FMU_RUNNER_CACHE`` or ``~/.cache/fmu-runner/``. The key is
+the file's content hash, so a rebuilt FMU gets a fresh folder and the same FMU
+reached by different paths shares one. Extraction goes to a temporary folder
+inside the cache that is renamed into place, so a crashed or concurrent run
+never leaves a half-extracted FMU under the final name.
+
+This module only needs the standard library (and fmpy for reading the model
+description), so :mod:`blocks.fmu` can use it without loading the engine.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import os
+import re
+import shutil
+import tempfile
+import zipfile
+from pathlib import Path, PurePosixPath
+
+ENV_VAR = "FMU_RUNNER_CACHE"
+_DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+class FMUFileError(ValueError):
+    """An FMU file that cannot be used; the message is one line naming the file."""
+
+
+def cache_root() -> Path:
+    """The cache folder: ``$FMU_RUNNER_CACHE`` if set, else ``~/.cache/fmu-runner``."""
+    env = os.environ.get(ENV_VAR)
+    return Path(env).expanduser() if env else Path.home() / ".cache" / "fmu-runner"
+
+
+def file_sha256(path: str | os.PathLike) -> str:
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        for chunk in iter(lambda: f.read(1 << 20), b""):
+            digest.update(chunk)
+    return digest.hexdigest()
+
+
+def unsafe_entry(name: str) -> str | None:
+    """Why zip entry ``name`` may not be extracted, or None if it is safe."""
+    if "\\" in name:
+        return "uses a backslash as path separator"
+    if name.startswith("/") or _DRIVE.match(name):
+        return "is an absolute path"
+    if ".." in PurePosixPath(name).parts:
+        return "leads outside the FMU folder ('..')"
+    return None
+
+
+def check_archive(path: str | os.PathLike) -> list[str]:
+    """Check that ``path`` is a safe FMU archive; return its entry names.
+
+    Raises FMUFileError with a one-line reason otherwise.
+    """
+    label = Path(path).name
+    if not os.path.exists(path):
+        raise FMUFileError(f"FMU file '{path}' does not exist")
+    if os.path.isdir(path):
+        raise FMUFileError(f"FMU '{label}' is a folder, not an FMU file")
+    try:
+        with zipfile.ZipFile(path) as zf:
+            names = zf.namelist()
+    except zipfile.BadZipFile:
+        raise FMUFileError(f"FMU '{label}' is not a zip archive (an FMU is a zip file)") from None
+    except OSError as exc:
+        raise FMUFileError(f"FMU '{label}' cannot be read: {exc.strerror or exc}") from None
+    for name in names:
+        reason = unsafe_entry(name)
+        if reason:
+            raise FMUFileError(f"FMU '{label}' has an unsafe entry '{name}' that {reason}; refusing to extract it")
+    if "modelDescription.xml" not in names:
+        raise FMUFileError(f"FMU '{label}' has no modelDescription.xml at the top level of the archive")
+    return names
+
+
+def read_description(path: str | os.PathLike):
+    """The fmpy ModelDescription of the FMU at ``path`` (checked with :func:`check_archive`).
+
+    A modelDescription.xml that fmpy cannot read or that fails its validation
+    raises FMUFileError with the first problem on one line.
+    """
+    import fmpy
+    from fmpy.model_description import ValidationError
+
+    check_archive(path)
+    label = Path(path).name
+    try:
+        return fmpy.read_model_description(str(path))
+    except ValidationError as exc:
+        more = f" (and {len(exc.problems) - 1} more)" if len(exc.problems) > 1 else ""
+        first = " ".join(str(exc.problems[0]).split()) if exc.problems else "invalid"
+        raise FMUFileError(f"FMU '{label}' has an invalid modelDescription.xml: {first}{more}") from None
+    except Exception as exc:  # lxml and fmpy raise many types for a malformed XML
+        text = " ".join(str(exc).split()) or type(exc).__name__
+        raise FMUFileError(f"FMU '{label}' has an unreadable modelDescription.xml: {text}") from None
+
+
+def extract(path: str | os.PathLike, root: str | os.PathLike | None = None) -> Path:
+    """The folder holding the extracted FMU ``path``, extracting it on first use.
+
+    ``root`` overrides :func:`cache_root`. Safe and atomic (see the module
+    docstring); raises FMUFileError for an unusable file.
+    """
+    root = Path(root) if root is not None else cache_root()
+    target = root / file_sha256(path)
+    if (target / "modelDescription.xml").is_file():
+        return target
+    check_archive(path)
+    try:
+        root.mkdir(parents=True, exist_ok=True)
+        tmp = Path(tempfile.mkdtemp(prefix=f".{target.name[:16]}-", dir=root))
+    except OSError as exc:
+        raise FMUFileError(f"cannot create the FMU cache folder '{root}': {exc.strerror or exc}"
+                           f" (set {ENV_VAR} to a writable folder)") from None
+    try:
+        base = tmp.resolve()
+        with zipfile.ZipFile(path) as zf:
+            for info in zf.infolist():
+                # check_archive already refused such names; this guards against
+                # anything the zip module itself would still resolve outside
+                dest = (base / info.filename).resolve()
+                if dest != base and base not in dest.parents:
+                    raise FMUFileError(f"FMU '{Path(path).name}' has an unsafe entry '{info.filename}'")
+                zf.extract(info, base)
+        try:
+            os.rename(tmp, target)
+        except OSError as exc:
+            # another process finished the same extraction first: use its copy
+            if not (target / "modelDescription.xml").is_file():
+                raise FMUFileError(f"cannot extract FMU '{Path(path).name}' into '{target}': "
+                                   f"{exc.strerror or exc}") from None
+    finally:
+        if tmp.exists():
+            shutil.rmtree(tmp, ignore_errors=True)
+    return target
