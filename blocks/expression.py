@@ -223,14 +223,26 @@ def names_in(text: str) -> set[str]:
 
 # -- implementation -------------------------------------------------------------------
 
-_BINOPS: dict[type, tuple[str, Callable[[Any, Any], Any]]] = {
-    ast.Add: ("+", operator.add),
-    ast.Sub: ("-", operator.sub),
-    ast.Mult: ("*", operator.mul),
-    ast.Div: ("/", operator.truediv),
-    ast.FloorDiv: ("//", operator.floordiv),
-    ast.Mod: ("%", operator.mod),
-    ast.MatMult: ("@", operator.matmul),
+#: Integer powers with a larger exponent are computed in floating point, so a
+#: literal like ``10**10**10`` overflows at once instead of building a huge int.
+_MAX_INT_EXPONENT = 1000
+
+
+def _pow(a, b):
+    if type(a) is int and type(b) is int and abs(b) > _MAX_INT_EXPONENT:
+        return float(a) ** b
+    return a**b
+
+
+_BINOPS: dict[type, Callable[[Any, Any], Any]] = {
+    ast.Add: operator.add,
+    ast.Sub: operator.sub,
+    ast.Mult: operator.mul,
+    ast.Div: operator.truediv,
+    ast.FloorDiv: operator.floordiv,
+    ast.Mod: operator.mod,
+    ast.MatMult: operator.matmul,
+    ast.Pow: _pow,
 }
 _REFUSED_BINOPS = {
     ast.BitAnd: "&",
@@ -266,16 +278,6 @@ _REFUSED_NODES: dict[type, str] = {
     ast.Yield: "yield is not allowed",
     ast.YieldFrom: "yield is not allowed",
 }
-
-#: Integer powers with a larger exponent are computed in floating point, so a
-#: literal like ``10**10**10`` overflows at once instead of building a huge int.
-_MAX_INT_EXPONENT = 1000
-
-
-def _pow(a, b):
-    if type(a) is int and type(b) is int and abs(b) > _MAX_INT_EXPONENT:
-        return float(a) ** b
-    return a**b
 
 
 def _parse(text: str) -> tuple[ast.Expression, int]:
@@ -318,7 +320,9 @@ def _where_text(lineno, col_offset, shift) -> str:
 
 def _suggest(name: str, candidates: Iterable[str]) -> str:
     pool = sorted(c for c in candidates if not c.startswith("__"))
-    close = difflib.get_close_matches(name, pool, n=3, cutoff=0.6)
+    # Two-letter names (u3, kq) share at most one letter with their neighbours.
+    close = difflib.get_close_matches(name, pool, n=3, cutoff=0.5 if len(name) <= 2 else 0.6)
+    close.sort(key=lambda c: (-difflib.SequenceMatcher(None, name, c).ratio(), c))
     if not close:
         return ""
     quoted = [f"'{c}'" for c in close]
@@ -503,7 +507,7 @@ class _Compiler:
             raise self.refuse(node, f"operator '{_REFUSED_BINOPS[op_type]}' is not allowed")
         left = self.compile(node.left)
         right = self.compile(node.right)
-        op = _pow if op_type is ast.Pow else _BINOPS[op_type][1]
+        op = _BINOPS[op_type]
         return self.guarded(node, lambda ns: op(left(ns), right(ns)))
 
     def c_BoolOp(self, node: ast.BoolOp):
@@ -592,9 +596,6 @@ class _Compiler:
         else:
             key = self.index_part(sl)
         return self.guarded(node, lambda ns: target(ns)[key(ns)])
-
-    def c_Slice(self, node: ast.Slice):
-        raise self.refuse(node, "a slice is only allowed inside []")
 
     # -- calls ----------------------------------------------------------------------
     def c_Call(self, node: ast.Call):

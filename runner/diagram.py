@@ -336,12 +336,19 @@ class _Loader:
         width: dict[Port, int | None] = {
             (b, p.name): p.width for b, blk in blocks.items() for p in blk.output_ports}
         failed: set[str] = set()
-        for _ in range(len(blocks) + 2):
+        # First only from known inputs; when that stalls (a feedback loop whose
+        # widths all wait on each other), assume an unknown input has the
+        # width of the known ones, as an elementwise block would need.
+        guess = False
+        for _ in range(2 * len(blocks) + 4):
             changed = False
             for block_id, blk in blocks.items():
                 if block_id in failed:
                     continue
                 in_w = {p.name: width.get(wiring.get((block_id, p.name))) for p in blk.input_ports}
+                known = [w for w in in_w.values() if w is not None]
+                if guess and known and all(width[(block_id, o.name)] is None for o in blk.output_ports):
+                    in_w = {name: (max(known) if w is None else w) for name, w in in_w.items()}
                 try:
                     result = blk.infer_widths(in_w)
                 except BlockError as exc:
@@ -354,7 +361,9 @@ class _Loader:
                         width[(block_id, name)] = int(w)
                         changed = True
             if not changed:
-                break
+                if guess:
+                    break
+                guess = True
         if failed:
             return
         for block_id, blk in blocks.items():

@@ -84,9 +84,17 @@ def tf(*args):
     return ct.tf(*args)
 
 
+def _abcd(args: tuple) -> tuple:
+    # A single (A, B, C, D) tuple, as tf2ss returns, stands for its four matrices.
+    if len(args) == 1 and isinstance(args[0], tuple) and len(args[0]) == 4:
+        return args[0]
+    return args
+
+
 def ss(*args):
-    """``ss(A, B, C, D)``: state-space system; ``ss(G)`` realizes a transfer function."""
-    return _control().ss(*args)
+    """``ss(A, B, C, D)`` or ``ss((A, B, C, D))``: state-space system; ``ss(G)`` realizes
+    a transfer function."""
+    return _control().ss(*_abcd(args))
 
 
 def tf2ss(*args):
@@ -98,8 +106,9 @@ def tf2ss(*args):
 
 
 def ss2tf(*args):
-    """``ss2tf(A, B, C, D)`` or ``ss2tf(sys)``: the transfer function of a state-space system."""
-    return _control().ss2tf(*args)
+    """``ss2tf(A, B, C, D)``, ``ss2tf((A, B, C, D))`` or ``ss2tf(sys)``: the transfer
+    function of a state-space system."""
+    return _control().ss2tf(*_abcd(args))
 
 
 def series(*systems):
@@ -239,7 +248,7 @@ def _resolve_value(value: Any, namespace: Mapping[str, Any], allowed=None) -> An
     """A JSON value: numbers pass through, strings are expressions, lists become arrays."""
     if isinstance(value, str):
         return compile_expression(value, namespace.keys() if allowed is None else allowed)(namespace)
-    if isinstance(value, (bool, int, float)):
+    if isinstance(value, (bool, int, float, np.number, np.ndarray)):
         return value
     if isinstance(value, list):
         items = [_resolve_value(v, namespace, allowed) for v in value]
@@ -280,7 +289,7 @@ def resolve_parameters(params: Mapping[str, Any]) -> dict[str, Any]:
     """Evaluate a diagram's ``parameters`` object in dependency order.
 
     Returns the values in the order of ``params``. Raises :class:`ParameterError`
-    naming the parameter (``"parameter 'kp': unknown name 'Jss' (did you mean 'Js'?)"``)
+    naming the parameter (``"parameter 'kp': unknown name 'Jsp' (did you mean 'Js' or 'Jp'?)"``)
     or the cycle (``"parameter cycle: a -> b -> a"``).
     """
     deps: dict[str, list[str]] = {}

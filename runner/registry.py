@@ -50,10 +50,10 @@ def resolve(type_name: str, *, allow_user_blocks: bool = False, search_dir: Path
     types = library()
     if type_name in types:
         return types[type_name]
-    close = difflib.get_close_matches(type_name, types, n=3, cutoff=0.5)
+    close = difflib.get_close_matches(type_name, types, n=3, cutoff=0.6)
     if not close:
         lowered = {name.lower(): name for name in types}
-        close = [lowered[n] for n in difflib.get_close_matches(type_name.lower(), lowered, n=3, cutoff=0.5)]
+        close = [lowered[n] for n in difflib.get_close_matches(type_name.lower(), lowered, n=3, cutoff=0.6)]
     hint = f" (did you mean {', '.join(repr(c) for c in close)}?)" if close else " (`runner blocks` lists the types)"
     raise UnknownBlockType(f"unknown block type '{type_name}'{hint}")
 

@@ -161,7 +161,7 @@ def test_parameters_shadow_namespace_names():
         ({"a": "b + 1", "b": "2*a"}, "a", "parameter cycle: a -> b -> a"),
         ({"a": "a + 1"}, "a", "parameter cycle: a -> a"),
         ({"x": 1, "a": "b", "b": "c", "c": "b"}, "b", "parameter cycle: b -> c -> b"),
-        ({"Js": 5, "kp": "2*Jss"}, "kp", "parameter 'kp': unknown name 'Jss' (did you mean 'ss' or 'Js'?)"),
+        ({"Js": 5, "kp": "2*Jss"}, "kp", "parameter 'kp': unknown name 'Jss' (did you mean 'Js' or 'ss'?)"),
         ({"kp": "2*(1 +"}, "kp", "parameter 'kp': syntax error: '(' was never closed (col 3)"),
         ({"kp": "os.system(1)"}, "kp", "parameter 'kp': attribute access is not allowed: 'os.system' (col 1)"),
         ({"kp": None}, "kp",

@@ -49,11 +49,39 @@ void plant_reset(Plant *plant)
     plant->started = 0;
 }
 
-int plant_index(const Plant *plant, unsigned int vr)
+int plant_lookup(const Plant *plant, unsigned int vr, VariableType type, const char *type_name, char *buf,
+                 size_t size)
 {
-    if (vr < VR_OFFSET || vr - VR_OFFSET >= (unsigned int)plant->model->n_variables)
+    const ModelInfo *m = plant->model;
+    if (vr == VR_TIME) {
+        snprintf(buf, size, "value reference %u is the independent variable time (a real that cannot be set)", vr);
         return -1;
-    return (int)(vr - VR_OFFSET);
+    }
+    if (vr - VR_OFFSET >= (unsigned int)m->n_variables) {
+        snprintf(buf, size, "unknown value reference %u", vr);
+        return -1;
+    }
+    const int index = (int)(vr - VR_OFFSET);
+    if (m->variables[index].type != type) {
+        snprintf(buf, size, "value reference %u is '%s', which is not a %s", vr, m->variables[index].name,
+                 type_name);
+        return -1;
+    }
+    return index;
+}
+
+const char *plant_may_set(const Plant *plant, int index, int initialized, char *buf, size_t size)
+{
+    const VariableInfo *var = &plant->model->variables[index];
+    if (var->kind == KIND_OUTPUT) {
+        snprintf(buf, size, "'%s' is an output and cannot be set", var->name);
+        return buf;
+    }
+    if (initialized && var->variability == VARIABILITY_FIXED) {
+        snprintf(buf, size, "'%s' is a fixed parameter and cannot be set after initialization", var->name);
+        return buf;
+    }
+    return NULL;
 }
 
 const char *plant_set(Plant *plant, int index, double value, char *buf, size_t size)

@@ -69,8 +69,13 @@ int plant_init(Plant *plant);
 void plant_free(Plant *plant);
 /* Back to the start values, time 0, not started. */
 void plant_reset(Plant *plant);
-/* Table index of value reference vr, or -1 (time and unknown references). */
-int plant_index(const Plant *plant, unsigned int vr);
+/* Table index of value reference vr if it holds a value of type `type`, else
+ * -1 with the reason in buf; type_name is the FMI name of `type` ("Real"). */
+int plant_lookup(const Plant *plant, unsigned int vr, VariableType type, const char *type_name, char *buf,
+                 size_t size);
+/* NULL if table entry `index` may be set now (initialized: after the end of
+ * initialization mode), else the reason in buf. */
+const char *plant_may_set(const Plant *plant, int index, int initialized, char *buf, size_t size);
 /* Store a value; while not started, an initial-state parameter also sets its state.
  * Returns NULL or a message (in buf) when a parameter value breaks its check. */
 const char *plant_set(Plant *plant, int index, double value, char *buf, size_t size);

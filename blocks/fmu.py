@@ -1,0 +1,914 @@
+"""An FMU (Functional Mock-up Unit) from any tool as a block.
+
+The block runs an FMI 2.0 co-simulation, FMI 3.0 co-simulation or FMI 2.0
+model-exchange FMU through fmpy's low-level API. Its ports come from the
+model description: every ``causality="input"`` variable is an input port,
+every ``causality="output"`` variable an output port, each as wide as the
+variable (1 for a scalar, the element count of an FMI 3.0 array). Real /
+Float variables pass through; Integer, Enumeration and Boolean ones are
+converted (an input is rounded to the nearest integer; a Boolean input is
+true when the signal is non-zero; outputs become 0.0/1.0 or the integer's
+value). String, Binary and Clock variables are not ports.
+
+Port spelling
+-------------
+A port name must match ``[A-Za-z_][A-Za-z0-9_]*``; FMI names may contain dots,
+array subscripts and anything else. The spelling is a bijection, so a port
+name always gives back its variable (:func:`variable_name` inverts
+:func:`port_name`):
+
+* A *structured* name, identifiers joined by ``.``, each optionally
+  subscripted with integers (``[1]``, ``[2,3]``), where an identifier starts
+  with a letter, has no ``__`` and does not end in ``_``: a dot becomes
+  ``__`` and a subscript becomes ``__`` followed by its integers joined by
+  ``_``. Plain names are unchanged: ``f`` -> ``f``, ``mass_v`` -> ``mass_v``,
+  ``a.b`` -> ``a__b``, ``x[2]`` -> ``x__2``, ``body.r[1,3]`` -> ``body__r__1_3``.
+  (A part after ``__`` that starts with a digit is a subscript, since an
+  identifier cannot.)
+* Any other name (``der(x)``, quoted names, leading or double underscores):
+  ``_`` followed by the UTF-8 bytes of the name in lowercase hex, e.g.
+  ``der(x)`` -> ``_646572287829``. Only these start with ``_``.
+
+``runner fmu info FMU`` prints each port's name next to its variable.
+
+Co-simulation
+-------------
+At every sample hit ``t = k*Ts`` the block sets the inputs (one set call per
+type, preallocated value-reference arrays), calls ``doStep(t + i*h, h)`` for
+``i = 0..substeps-1`` with ``h = Ts/substeps``, and reads the outputs (one get
+call per type). ``output()`` returns the outputs read after the last
+``doStep`` (after initialization at ``k = 0``), so a co-simulation FMU has
+**no direct feedthrough**: an input reaches the outputs one sample later, and
+a co-simulation FMU breaks algebraic loops like a native plant does.
+``substeps`` subdivides the communication step for FMUs whose internal solver
+is a one-step method at the communication step (OpenModelica's explicit
+Euler): the same Ts then runs stably. A fixed internal step
+(``fixedInternalStepSize`` in FMI 3.0; the default experiment's ``stepSize``
+for an FMU that cannot handle a variable communication step) must divide
+``Ts/substeps``; otherwise setup fails, naming Ts values that would work.
+
+Model exchange
+--------------
+The block integrates the FMU's continuous states itself with RK4, ``substeps``
+steps per sample with the inputs held (like the native plants), calling
+``setTime``/``setContinuousStates``/``getDerivatives`` at every stage and
+``completedIntegratorStep`` after every step. A substep is shortened to end
+exactly at a time event; state events (an event indicator changing sign) are
+detected at substep ends and handled there, i.e. located to within
+``Ts/substeps``; discrete inputs that change at a sample hit are an event at
+that hit. Outputs are computed from the state and the inputs at ``t``: an
+output has feedthrough from the inputs the model structure says it depends
+on (all inputs if it says nothing).
+
+Failures
+--------
+A call returning Discard, Error or Fatal, an FMU that asks to terminate or
+returns early, a non-finite output or state, or an output beyond
+``divergence_limit`` stops the run with :class:`blocks.base.StepError`: one
+line naming the FMU file, the time and the FMU's own last log messages. The
+instance is terminated and freed in :meth:`FMU.finalize` (and at once when
+initialization fails). A batch larger than 1 is refused: an FMU instance holds
+one state; run sweeps sequentially and call :meth:`FMU.reset` between runs to
+reuse the instance.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import difflib
+import itertools
+import math
+import re
+from collections import deque
+from pathlib import Path
+
+import numpy as np
+
+from blocks.base import BlockError, DiscreteBlock, Param, StepError, rk4
+
+# -- port spelling ------------------------------------------------------------------
+
+_IDENT = r"[A-Za-z](?:[A-Za-z0-9]|_(?=[A-Za-z0-9]))*"
+_SUBSCRIPT = r"\[[0-9]+(?:,[0-9]+)*\]"
+_STRUCTURED = re.compile(rf"{_IDENT}(?:{_SUBSCRIPT})?(?:\.{_IDENT}(?:{_SUBSCRIPT})?)*")
+_PORT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
+
+
+def port_name(variable: str) -> str:
+    """The port spelling of FMI variable name ``variable`` (see the module docstring)."""
+    if _STRUCTURED.fullmatch(variable):
+        parts = []
+        for part in variable.split("."):
+            ident, _, sub = part.partition("[")
+            parts.append(ident)
+            if sub:
+                parts.append(sub[:-1].replace(",", "_"))
+        return "__".join(parts)
+    return "_" + variable.encode("utf-8").hex()
+
+
+def variable_name(port: str) -> str:
+    """The FMI variable name whose port spelling is ``port`` (inverse of :func:`port_name`)."""
+    if not _PORT.fullmatch(port):
+        raise ValueError(f"'{port}' is not a port name")
+    if port.startswith("_"):
+        return bytes.fromhex(port[1:]).decode("utf-8")
+    name = ""
+    for part in port.split("__"):
+        if part[:1].isdigit():
+            name += "[" + part.replace("_", ",") + "]"
+        else:
+            name += ("." if name else "") + part
+    return name
+
+
+# -- FMI type groups ----------------------------------------------------------------
+
+# variable type -> (group name, ctypes element type); one get/set call per group
+_FMI2_GROUPS = {
+    "Real": ("Real", ctypes.c_double),
+    "Integer": ("Integer", ctypes.c_int),
+    "Enumeration": ("Integer", ctypes.c_int),
+    "Boolean": ("Boolean", ctypes.c_int),
+}
+_FMI3_GROUPS = {
+    "Float64": ("Float64", ctypes.c_double),
+    "Float32": ("Float32", ctypes.c_float),
+    "Int8": ("Int8", ctypes.c_int8),
+    "UInt8": ("UInt8", ctypes.c_uint8),
+    "Int16": ("Int16", ctypes.c_int16),
+    "UInt16": ("UInt16", ctypes.c_uint16),
+    "Int32": ("Int32", ctypes.c_int32),
+    "UInt32": ("UInt32", ctypes.c_uint32),
+    "Int64": ("Int64", ctypes.c_int64),
+    "UInt64": ("UInt64", ctypes.c_uint64),
+    "Enumeration": ("Int64", ctypes.c_int64),
+    "Boolean": ("Boolean", ctypes.c_bool),
+}
+_REAL_TYPES = {"Real", "Float64", "Float32"}
+_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
+_STATUS_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal")
+
+
+class _Group:
+    """Value references and a value buffer for one FMI type, for one get or set call."""
+
+    def __init__(self, name: str, ctype, variables: list, widths: list[int]):
+        self.name = name
+        self.ctype = ctype
+        vrs = []
+        for var, width in zip(variables, widths):
+            # an FMI 3.0 array is one value reference carrying `width` values
+            vrs.append(var.valueReference)
+        self.nvr = len(vrs)
+        self.n = sum(widths)
+        self.vr = (ctypes.c_uint * self.nvr)(*vrs)
+        self.values = (ctype * max(self.n, 1))()
+        self.view = np.ctypeslib.as_array(self.values)[: self.n]
+        bounds = np.cumsum([0] + widths)
+        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
+        self.discrete = False
+        self.get = self.set = None
+
+    def bind(self, fmu, fmi3: bool) -> None:
+        """Bind the get/set calls to a live instance (after each instantiate)."""
+        getter = getattr(fmu, f"fmi{3 if fmi3 else 2}Get{self.name}")
+        setter = getattr(fmu, f"fmi{3 if fmi3 else 2}Set{self.name}")
+        comp, vr, nvr, values, n = fmu.component, self.vr, self.nvr, self.values, self.n
+        if fmi3:
+            self.get = lambda: getter(comp, vr, nvr, values, n)
+            self.set = lambda: setter(comp, vr, nvr, values, n)
+        else:
+            self.get = lambda: getter(comp, vr, nvr, values)
+            self.set = lambda: setter(comp, vr, nvr, values)
+
+
+# -- the FMU's log ------------------------------------------------------------------
+
+_SINKS: dict[int, deque] = {}
+_ENV_IDS = itertools.count(1)
+_FMI2_LOGGER = None
+
+
+def _fmi2_log(env, instance_name, status, category, message) -> None:
+    sink = _SINKS.get(env or 0)
+    text = (message or b"").decode("utf-8", "replace")
+    if sink is None:
+        # an instance created with fmpy's default callbacks: behave like fmpy
+        label = _STATUS[status].upper() if 0 <= status < len(_STATUS) else str(status)
+        print(f"[{label}] {text}")
+        return
+    sink.append((status, text))
+
+
+def _fmi2_callbacks(env_id: int):
+    """A callbacks struct whose logger files messages under ``env_id``.
+
+    fmpy's native proxy formats the variadic FMI 2.0 log message, but it keeps
+    one Python logger for the whole process; that logger is this module's
+    dispatcher, which routes by the component environment each instance got.
+    """
+    global _FMI2_LOGGER
+    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
+    from fmpy.logging import addLoggerProxy
+
+    if _FMI2_LOGGER is None:
+        _FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_log)
+    callbacks = fmi2CallbackFunctions()
+    callbacks.logger = _FMI2_LOGGER
+    callbacks.allocateMemory = defaultCallbacks.allocateMemory
+    callbacks.freeMemory = defaultCallbacks.freeMemory
+    callbacks.componentEnvironment = env_id
+    addLoggerProxy(ctypes.byref(callbacks))
+    return callbacks
+
+
+class FMU(DiscreteBlock):
+    """An FMU exported by any tool, run by co-simulation or model exchange.
+
+    Co-simulation: ``y[k] = outputs after doStep`` up to ``t_k``, the inputs
+    ``u[k]`` enter ``doStep(t_k, Ts)`` (no direct feedthrough). Model
+    exchange: ``x' = f(t, x, u)`` of the FMU integrated by RK4,
+    ``y = g(t, x, u)``. See the module docstring for the step, event and
+    error semantics and the port spelling.
+
+    Ports
+    -----
+    <input variables> : width 1 (or an FMI 3.0 array's size), unit from the FMU
+        One port per ``causality="input"`` variable (or those in ``inputs``).
+    <output variables> : width 1 (or an FMI 3.0 array's size), unit from the FMU
+        One port per ``causality="output"`` variable.
+
+    Parameters
+    ----------
+    path : path
+        The ``.fmu`` file, relative to the diagram file.
+    instance_name : str
+        Name of the FMU instance (in the FMU's log); default the block id.
+    start_values : any
+        ``{"variable": value}`` set before initialization: parameters, inputs
+        and variables with ``initial="exact"``/``"approx"``. Numbers (an
+        Enumeration also takes an item name, a String a string).
+    interface : str
+        ``"auto"`` (co-simulation if the FMU has it, else model exchange),
+        ``"cosimulation"`` or ``"model_exchange"``.
+    substeps : int
+        Co-simulation: doStep calls of Ts/substeps per sample; model
+        exchange: RK4 steps per sample.
+    tolerance : scalar
+        Relative tolerance handed to the FMU's own solver (co-simulation);
+        default: not set, the FMU chooses.
+    inputs : any
+        List of the input variables that become ports; default all. The
+        others keep their start values.
+    divergence_limit : scalar
+        An output (or a model-exchange state) with a larger magnitude stops
+        the run as diverged (unit of the output; ``inf`` disables the check).
+    """
+
+    parameters = {
+        "path": Param(unit="", description="the .fmu file, relative to the diagram", kind="path"),
+        "instance_name": Param("", unit="", description="FMU instance name (default: the block id)", kind="str"),
+        "start_values": Param({}, unit="", description="start values {variable: value}", kind="any"),
+        "interface": Param("auto", unit="", description="FMI interface to use", kind="str",
+                           choices=("auto", "cosimulation", "model_exchange")),
+        "substeps": Param(1, unit="", description="doStep calls (CS) or RK4 steps (ME) per sample", kind="int"),
+        "tolerance": Param(None, unit="", description="relative tolerance of the FMU's own solver (CS)"),
+        "inputs": Param(None, unit="", description="input variables that become ports (default all)", kind="any"),
+        "divergence_limit": Param(1e10, unit="", description="|output| beyond this stops the run as diverged"),
+    }
+
+    # -- setup: read the model description, declare ports ------------------------
+    def setup(self) -> None:
+        from runner.fmu_cache import FMUFileError, read_description
+        from runner.fmu_info import check_platform
+
+        self._path = Path(self.p["path"])
+        self._label = self._path.name
+        self._fmu = None
+        self._state = "none"
+        try:
+            md = read_description(self._path)
+        except FMUFileError as exc:
+            raise BlockError(str(exc) + _build_hint(self._path), param="path") from None
+        self._md = md
+        major = md.fmiMajorVersion
+        if major not in (2, 3):
+            raise BlockError(f"FMU '{self._label}' is FMI {md.fmiVersion}; the FMU block runs FMI 2.0 and 3.0",
+                             param="path")
+        self._fmi3 = major == 3
+        self._me = self._choose_interface(md)
+        if self._me and self._fmi3:
+            raise BlockError(f"FMU '{self._label}': FMI 3.0 model exchange is not supported; "
+                             "use interface 'cosimulation'", param="interface")
+        iface = md.modelExchange if self._me else md.coSimulation
+        self._model_identifier = iface.modelIdentifier
+        problem = check_platform(md, self._path, label=self._label,
+                                 interface="model_exchange" if self._me else "cosimulation")
+        if problem:
+            raise BlockError(problem, param="path")
+        if self.p["substeps"] < 1:
+            raise BlockError(f"parameter 'substeps' must be at least 1, got {self.p['substeps']}", param="substeps")
+        if self.p["tolerance"] is not None and not self.p["tolerance"] > 0:
+            raise BlockError(f"parameter 'tolerance' must be positive, got {self.p['tolerance']}", param="tolerance")
+        if not self.p["divergence_limit"] > 0:
+            raise BlockError("parameter 'divergence_limit' must be positive", param="divergence_limit")
+        self._by_name = {v.name: v for v in md.modelVariables}
+        self._declare_ports(md)
+        self._start = self._check_start_values(md)
+        if not self._me:
+            self._check_step_size(md)
+        self._declare_feedthrough(md)
+
+    def _choose_interface(self, md) -> bool:
+        """True for model exchange."""
+        choice = self.p["interface"]
+        have = [n for n, i in (("cosimulation", md.coSimulation), ("model_exchange", md.modelExchange)) if i]
+        if choice == "auto":
+            if not have:
+                raise BlockError(f"FMU '{self._label}' offers neither co-simulation nor model exchange",
+                                 param="path")
+            return have[0] == "model_exchange"
+        if choice not in have:
+            offered = " or ".join(repr(h) for h in have) or "no interface this block runs"
+            raise BlockError(f"FMU '{self._label}' has no {choice} interface (it offers {offered})",
+                             param="interface")
+        return choice == "model_exchange"
+
+    def _groups_table(self) -> dict:
+        return _FMI3_GROUPS if self._fmi3 else _FMI2_GROUPS
+
+    def _declare_ports(self, md) -> None:
+        table = self._groups_table()
+        inputs = [v for v in md.modelVariables if v.causality == "input" and v.type in table]
+        outputs = [v for v in md.modelVariables if v.causality == "output" and v.type in table]
+        chosen = self.p["inputs"]
+        if chosen is not None:
+            if isinstance(chosen, str) or not isinstance(chosen, (list, tuple)):
+                raise BlockError("parameter 'inputs' must be a list of input variable names", param="inputs")
+            by_name = {v.name: v for v in inputs}
+            by_port = {port_name(v.name): v for v in inputs}
+            picked = []
+            for name in chosen:
+                var = by_name.get(name) or by_port.get(name) if isinstance(name, str) else None
+                if var is None:
+                    raise BlockError(f"'{name}' in parameter 'inputs' is not an input of FMU '{self._label}'"
+                                     + _suggest(str(name), list(by_name)), param="inputs")
+                if var not in picked:
+                    picked.append(var)
+            inputs = [v for v in inputs if v in picked]
+        self._in_vars = inputs
+        self._out_vars = outputs
+        for var in inputs:
+            self.declare_input(port_name(var.name), _width(var), _unit(var), var.description or "")
+        for var in outputs:
+            self.declare_output(port_name(var.name), _width(var), _unit(var), var.description or "")
+
+    def _check_start_values(self, md) -> list[tuple]:
+        values = self.p["start_values"]
+        if values is None:
+            values = {}
+        if not isinstance(values, dict):
+            raise BlockError("parameter 'start_values' must be an object {variable: value}", param="start_values")
+        checked = []
+        for name, value in values.items():
+            var = self._by_name.get(name)
+            if var is None:
+                raise BlockError(f"unknown variable '{name}' in start_values of FMU '{self._label}'"
+                                 + _suggest(name, list(self._by_name)), param="start_values")
+            _check_settable(var)
+            checked.append((var, _coerce_start(var, value)))
+        return checked
+
+    def _check_step_size(self, md) -> None:
+        cs = md.coSimulation
+        n = self.p["substeps"]
+        h = self.Ts / n
+        fixed, what = None, ""
+        if self._fmi3 and cs.fixedInternalStepSize:
+            fixed, what = float(cs.fixedInternalStepSize), "integrates with a fixed internal step"
+        elif not cs.canHandleVariableCommunicationStepSize and md.defaultExperiment is not None \
+                and md.defaultExperiment.stepSize:
+            fixed = float(md.defaultExperiment.stepSize)
+            what = "cannot handle a variable communication step and its default step is"
+        if fixed is None or fixed <= 0:
+            return
+        m = h / fixed
+        if round(m) >= 1 and abs(m - round(m)) <= 1e-9 * max(1.0, m):
+            return
+        k = max(1, round(m))
+        options = sorted({max(1, k - 1), k, k + 1})
+        ts = ", ".join(f"{j * n * fixed:g}" for j in options)
+        raise BlockError(
+            f"FMU '{self._label}' {what} {fixed:g} s, which does not divide the communication step "
+            f"Ts/substeps = {self.Ts:g}/{n} = {h:g} s; Ts values that work with substeps={n}: {ts} s "
+            f"(any multiple of {n * fixed:g} s)", param="substeps")
+
+    def _declare_feedthrough(self, md) -> None:
+        self.declare_no_feedthrough()
+        if not self._me:
+            return
+        in_ports = {id(v): port_name(v.name) for v in self._in_vars}
+        deps_of = {id(u.variable): u.dependencies for u in md.outputs}
+        for var in self._out_vars:
+            deps = deps_of.get(id(var))
+            sources = self._in_vars if deps is None else [d for d in deps if id(d) in in_ports]
+            for src in sources:
+                self.declare_feedthrough(in_ports[id(src)], port_name(var.name))
+
+    # -- run ----------------------------------------------------------------------
+    def initialize(self, batch: int, rng: np.random.Generator) -> None:
+        if batch != 1:
+            raise BlockError(f"an FMU instance cannot run a batch of {batch}: it holds a single state "
+                             "(run the sweep sequentially with batch 1)")
+        if self._fmu is not None:
+            self.reset()
+            return
+        from runner.fmu_cache import FMUFileError, extract
+
+        try:
+            self._unzipdir = extract(self._path)
+        except FMUFileError as exc:
+            raise BlockError(str(exc), param="path") from None
+        self._build_groups()
+        self._log = deque(maxlen=50)
+        self._env_id = next(_ENV_IDS)
+        _SINKS[self._env_id] = self._log
+        self._instantiate()
+        self._start_run()
+
+    def _build_groups(self) -> None:
+        self._in_groups, self._in_map = self._make_groups(self._in_vars, split_discrete=self._me)
+        self._out_groups, self._out_map = self._make_groups(self._out_vars, split_discrete=False)
+        self._inputs_time = None
+
+    def _make_groups(self, variables: list, split_discrete: bool):
+        """One :class:`_Group` per FMI type (model exchange: discrete inputs apart).
+
+        Returns the groups and, per variable in order, ``(group, slice, variable)``.
+        """
+        table = self._groups_table()
+        members: dict[tuple, list] = {}
+        keys = []
+        for var in variables:
+            gname, _ = table[var.type]
+            discrete = split_discrete and (var.type not in _REAL_TYPES or var.variability == "discrete")
+            keys.append((gname, discrete))
+            members.setdefault((gname, discrete), []).append(var)
+        groups = {}
+        for (gname, discrete), vs in members.items():
+            group = _Group(gname, table[vs[0].type][1], vs, [_width(v) for v in vs])
+            group.discrete = discrete
+            groups[(gname, discrete)] = group
+        mapping = []
+        for var, key in zip(variables, keys):
+            index = next(j for j, v in enumerate(members[key]) if v is var)
+            mapping.append((groups[key], groups[key].slices[index], var))
+        return list(groups.values()), mapping
+
+    def _instantiate(self) -> None:
+        kwargs = dict(guid=self._md.guid, unzipDirectory=str(self._unzipdir),
+                      modelIdentifier=self._model_identifier,
+                      instanceName=self.p["instance_name"] or self.name)
+        categories = [c.name for c in self._md.logCategories if c.name in _STATUS_CATEGORIES]
+        try:
+            if self._fmi3:
+                from fmpy.fmi3 import FMU3Slave
+
+                fmu = FMU3Slave(**kwargs)
+                log = self._log
+
+                def log_message(env, status, category, message):
+                    log.append((status, (message or b"").decode("utf-8", "replace")))
+
+                fmu.instantiate(loggingOn=bool(categories), logMessage=log_message)
+            else:
+                from fmpy.fmi2 import FMU2Model, FMU2Slave
+
+                fmu = (FMU2Model if self._me else FMU2Slave)(**kwargs)
+                fmu.instantiate(callbacks=_fmi2_callbacks(self._env_id), loggingOn=bool(categories))
+        except Exception as exc:  # fmpy raises plain Exception for load/instantiate failures
+            raise StepError(self._message(f"cannot instantiate ({' '.join(str(exc).split())})", None)) from None
+        self._fmu = fmu
+        self._state = "instantiated"
+        if categories:
+            self._call(fmu.setDebugLogging, "setDebugLogging", None, True, categories)
+        for group in self._in_groups + self._out_groups:
+            group.bind(fmu, self._fmi3)
+
+    def _start_run(self) -> None:
+        """Start values, initialization, first outputs: the instance is ready for step 0."""
+        fmu = self._fmu
+        tol = self.p["tolerance"]
+        try:
+            if not self._fmi3:
+                self._call(fmu.setupExperiment, "fmi2SetupExperiment", 0.0, tol, 0.0)
+            self._apply_start_values()
+            if self._fmi3:
+                self._call(fmu.enterInitializationMode, "fmi3EnterInitializationMode", 0.0, tol, 0.0)
+            else:
+                self._call(fmu.enterInitializationMode, "fmi2EnterInitializationMode", 0.0)
+            self._call(fmu.exitInitializationMode, "exitInitializationMode", 0.0)
+            self._state = "running"
+            self._last_discrete = None
+            if self._me:
+                self._start_me()
+            else:
+                self._read_outputs(0.0)
+        except BaseException:
+            self._release()
+            raise
+
+    def _apply_start_values(self) -> None:
+        fmu = self._fmu
+        by_type: dict[str, list] = {}
+        for var, value in self._start:
+            by_type.setdefault(var.type, []).append((var, value))
+        table = self._groups_table()
+        for vtype, items in by_type.items():
+            vrs = [v.valueReference for v, _ in items]
+            if vtype == "String":
+                func = fmu.setString
+            else:
+                gname, _ = table[vtype]
+                func = getattr(fmu, f"set{gname}")
+            flat = []
+            for _, value in items:
+                flat.extend(value if isinstance(value, list) else [value])
+            self._call(func, f"set{vtype} (start values)", 0.0, vrs, flat)
+
+    def output(self, t: float, u: list[np.ndarray]) -> tuple:
+        if self._me:
+            self._set_inputs(t, u)
+            self._call(self._fmu.setTime, "fmi2SetTime", t, t)
+            self._read_outputs(t)
+        return self._y
+
+    def update(self, t: float, u: list[np.ndarray]) -> None:
+        if self._me:
+            self._set_inputs(t, u)
+            self._step_me(t)
+            return
+        self._set_inputs(t, u)
+        n = self.p["substeps"]
+        h = self.Ts / n
+        for i in range(n):
+            self._do_step(t + i * h, h)
+        self._read_outputs(t + self.Ts)
+
+    def finalize(self) -> None:
+        self._release()
+
+    def reset(self, start_values: dict | None = None) -> None:
+        """Make the instance ready for another run from t = 0, as after :meth:`initialize`.
+
+        Uses ``fmi2Reset``/``fmi3Reset`` (re-instantiates when the FMU refuses),
+        then applies the start values again: this block's ``start_values``,
+        updated with ``start_values`` when given (checked like the parameter).
+        A sweep calls it between runs instead of finalize + initialize.
+        """
+        if start_values:
+            merged = {**(self.p["start_values"] or {}), **start_values}
+            saved, self.p["start_values"] = self.p["start_values"], merged
+            try:
+                self._start = self._check_start_values(self._md)
+            finally:
+                self.p["start_values"] = saved
+        if self._fmu is None:
+            raise StepError(self._message("reset() before initialize() or after finalize()", None))
+        self._log.clear()
+        try:
+            if self._state == "running":
+                self._fmu.terminate()
+            self._fmu.reset()
+            self._state = "instantiated"
+        except Exception:
+            self._release()
+            self._log = deque(maxlen=50)
+            self._env_id = next(_ENV_IDS)
+            _SINKS[self._env_id] = self._log
+            self._instantiate()
+        self._start_run()
+
+    # -- co-simulation ------------------------------------------------------------
+    def _do_step(self, t: float, h: float) -> None:
+        fmu = self._fmu
+        if self._fmi3:
+            event, terminate, early, last = self._call(fmu.doStep, "fmi3DoStep", t, t, h)
+            if terminate:
+                self._fail(f"FMU asked to terminate the simulation in fmi3DoStep({t:.6g}, {h:.6g})", t)
+            if early:
+                self._fail(f"fmi3DoStep({t:.6g}, {h:.6g}) returned early at t={last:.6g} s", t)
+            return
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            fmu.fmi2DoStep(fmu.component, t, h, 1)
+        except FMICallException as exc:
+            if exc.status == 2:
+                terminated = False
+                try:
+                    terminated = fmu.getBooleanStatus(3)  # fmi2Terminated
+                except Exception:  # the status query is optional in FMI 2.0
+                    pass
+                what = "FMU asked to terminate the simulation" if terminated else "FMU discarded the step"
+                self._fail(f"{what} in fmi2DoStep({t:.6g}, {h:.6g})", t)
+            self._record_status(exc.status)
+            self._fail(f"fmi2DoStep({t:.6g}, {h:.6g}) returned {_STATUS[exc.status]}", t)
+
+    # -- model exchange -----------------------------------------------------------
+    def _start_me(self) -> None:
+        md = self._md
+        self._nx = md.numberOfContinuousStates
+        self._nz = md.numberOfEventIndicators
+        self._x_c = (ctypes.c_double * max(self._nx, 1))()
+        self._dx_c = (ctypes.c_double * max(self._nx, 1))()
+        self._z_c = (ctypes.c_double * max(self._nz, 1))()
+        self._x_view = np.ctypeslib.as_array(self._x_c)[: self._nx]
+        self._dx_view = np.ctypeslib.as_array(self._dx_c)[: self._nx]
+        self._z_view = np.ctypeslib.as_array(self._z_c)[: self._nz]
+        self._needs_completed = md.modelExchange.needsCompletedIntegratorStep
+        self._state_names = [d.variable.derivative.name if d.variable.derivative is not None else f"x[{j}]"
+                             for j, d in enumerate(md.derivatives)] or ["x"]
+        self._next_event = math.inf
+        self._event_iteration(0.0)
+        self._call(self._fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", 0.0)
+        self._call(self._fmu.getContinuousStates, "fmi2GetContinuousStates", 0.0, self._x_c, self._nx)
+        self.x = self._x_view.copy().reshape(1, self._nx)
+        self._z_old = self._indicators(0.0)
+        self._read_outputs(0.0)
+
+    def _event_iteration(self, t: float) -> None:
+        """newDiscreteStates until the FMU settles (the instance is in event mode)."""
+        fmu = self._fmu
+        for _ in range(1000):
+            needed, terminate, _, values_changed, next_defined, next_time = \
+                self._call(fmu.newDiscreteStates, "fmi2NewDiscreteStates", t)
+            if terminate:
+                self._fail("FMU asked to terminate the simulation at an event", t)
+            self._next_event = next_time if next_defined else math.inf
+            if not needed:
+                return
+        self._fail("event iteration did not converge in 1000 rounds of fmi2NewDiscreteStates", t)
+
+    def _handle_event(self, t: float) -> None:
+        fmu = self._fmu
+        self._call(fmu.enterEventMode, "fmi2EnterEventMode", t)
+        self._event_iteration(t)
+        self._call(fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", t)
+        self._call(fmu.getContinuousStates, "fmi2GetContinuousStates", t, self._x_c, self._nx)
+        self.x = self._x_view.copy().reshape(1, self._nx)
+
+    def _indicators(self, t: float) -> np.ndarray:
+        if self._nz == 0:
+            return self._z_view
+        self._call(self._fmu.getEventIndicators, "fmi2GetEventIndicators", t, self._z_c, self._nz)
+        return self._z_view.copy()
+
+    def _derivative(self, t: float, x: np.ndarray, u) -> np.ndarray:
+        fmu = self._fmu
+        self._x_view[:] = x[0]
+        self._call(fmu.setTime, "fmi2SetTime", t, t)
+        self._call(fmu.setContinuousStates, "fmi2SetContinuousStates", t, self._x_c, self._nx)
+        self._call(fmu.getDerivatives, "fmi2GetDerivatives", t, self._dx_c, self._nx)
+        return self._dx_view.copy().reshape(1, self._nx)
+
+    def _step_me(self, t: float) -> None:
+        fmu = self._fmu
+        n = self.p["substeps"]
+        h = self.Ts / n
+        tiny = 1e-9 * h
+        a = t
+        i = 0
+        while i < n:
+            b = t + (i + 1) * h
+            stop = b
+            if self._next_event < b - tiny:
+                stop = max(self._next_event, a)
+            if self._nx:
+                self.x = rk4(self._derivative, a, self.x, None, stop - a, 1)
+                self._x_view[:] = self.x[0]
+                self._call(fmu.setTime, "fmi2SetTime", stop, stop)
+                self._call(fmu.setContinuousStates, "fmi2SetContinuousStates", stop, self._x_c, self._nx)
+                self._check_values("state", self._state_names, self.x[0], stop)
+            else:
+                self._call(fmu.setTime, "fmi2SetTime", stop, stop)
+            step_event = False
+            if self._needs_completed:
+                step_event, terminate = self._call(fmu.completedIntegratorStep, "fmi2CompletedIntegratorStep", stop)
+                if terminate:
+                    self._fail("FMU asked to terminate the simulation in fmi2CompletedIntegratorStep", stop)
+            z = self._indicators(stop)
+            state_event = bool(np.any((z > 0) != (self._z_old > 0))) if self._nz else False
+            time_event = self._next_event <= stop + tiny
+            if step_event or state_event or time_event:
+                self._handle_event(stop)
+                z = self._indicators(stop)
+            self._z_old = z
+            a = stop
+            if stop >= b - tiny:
+                i += 1
+
+    # -- inputs and outputs ---------------------------------------------------------
+    def _set_inputs(self, t: float, u: list[np.ndarray]) -> None:
+        if self._inputs_time == t:
+            return  # output() already set these same inputs at this sample
+        for (group, sl, var), value in zip(self._in_map, u):
+            v = value[0]
+            if var.type in _REAL_TYPES:
+                group.view[sl] = v
+                continue
+            if not np.all(np.isfinite(v)):
+                self._fail(f"input '{port_name(var.name)}' ({var.type}) is not finite", t)
+            group.view[sl] = (v != 0) if var.type == "Boolean" else np.rint(v)
+        discrete = [g for g in self._in_groups if g.discrete]
+        if discrete:
+            snapshot = [g.view.copy() for g in discrete]
+            if self._last_discrete is None or any(
+                    not np.array_equal(a, b) for a, b in zip(snapshot, self._last_discrete)):
+                # discrete inputs may only change in event mode (FMI 2.0 model exchange)
+                self._call(self._fmu.enterEventMode, "fmi2EnterEventMode", t)
+                for g in discrete:
+                    self._call(g.set, "set" + g.name, t)
+                self._event_iteration(t)
+                self._call(self._fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", t)
+                self._call(self._fmu.getContinuousStates, "fmi2GetContinuousStates", t, self._x_c, self._nx)
+                self.x = self._x_view.copy().reshape(1, self._nx)
+                self._last_discrete = snapshot
+        for g in self._in_groups:
+            if not g.discrete:
+                self._call(g.set, "set" + g.name, t)
+        if self._me:
+            self._inputs_time = t
+
+    def _read_outputs(self, t: float) -> None:
+        for g in self._out_groups:
+            self._call(g.get, "get" + g.name, t)
+        ys = []
+        for g, sl, var in self._out_map:
+            y = g.view[sl].astype(float).reshape(1, -1)
+            if var.type in _REAL_TYPES:
+                self._check_values("output", [port_name(var.name)] * y.size, y[0], t)
+            ys.append(y)
+        self._y = tuple(ys)
+
+    def _check_values(self, what: str, names: list[str], values: np.ndarray, t: float) -> None:
+        """Stop the run as diverged if a value is non-finite or beyond ``divergence_limit``."""
+        limit = self.p["divergence_limit"]
+        bad = ~(np.abs(values) <= limit)
+        if not np.any(bad):
+            return
+        j = int(np.argmax(bad))
+        v = float(values[j])
+        how = "is not finite" if not math.isfinite(v) else f"exceeds divergence_limit={limit:g}"
+        solver = "the RK4 integration of its states" if self._me else "its internal solver"
+        self._fail(f"{what} '{names[j]}' = {v:.6g} {how}: {solver} diverged at a step of "
+                   f"Ts/substeps = {self.Ts / self.p['substeps']:g} s (raise 'substeps' or lower Ts)",
+                   t, log=False)
+
+    # -- calls, errors, cleanup -----------------------------------------------------
+    def _call(self, func, what: str, t, *args):
+        from fmpy.fmi1 import FMICallException
+
+        try:
+            return func(*args)
+        except FMICallException as exc:
+            self._record_status(exc.status)
+            name = what if what.startswith("fmi") else exc.function
+            self._fail(f"{name} returned {_STATUS[exc.status] if 0 <= exc.status < 6 else exc.status}", t)
+
+    def _record_status(self, status: int) -> None:
+        if status >= 4:
+            self._state = "fatal"
+        elif status >= 3:
+            self._state = "error"
+
+    def _fail(self, what: str, t, log: bool = True) -> None:
+        raise StepError(self._message(what, t, log))
+
+    def _message(self, what: str, t, log: bool = True) -> str:
+        when = f" at t={t:.6g} s" if t is not None else ""
+        text = f"FMU '{self._label}': {what}{when}"
+        if log:
+            text += _log_text(getattr(self, "_log", ()))
+        return text
+
+    def _release(self) -> None:
+        fmu, self._fmu = self._fmu, None
+        if fmu is not None:
+            state, self._state = self._state, "none"
+            if state != "fatal":
+                # after an Error only freeInstance is allowed; after Fatal nothing is
+                for step in ((fmu.terminate,) if state == "running" else ()) + (fmu.freeInstance,):
+                    try:
+                        step()
+                    except Exception:  # cleanup of a failed instance: nothing left to report
+                        pass
+        if getattr(self, "_env_id", None) is not None:
+            _SINKS.pop(self._env_id, None)
+            self._env_id = None
+
+
+def _width(var) -> int:
+    return int(np.prod(var.shape)) if var.shape else 1
+
+
+def _unit(var) -> str:
+    if var.unit:
+        return var.unit
+    if var.declaredType is not None and var.declaredType.unit:
+        return var.declaredType.unit
+    return ""
+
+
+def _suggest(name: str, names: list[str]) -> str:
+    close = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+    if close:
+        return f" (did you mean {', '.join(repr(c) for c in close)}?)"
+    return " (`runner fmu info FMU` lists its variables)"
+
+
+def _check_settable(var) -> None:
+    c, v, i = var.causality, var.variability, var.initial
+    if v == "constant":
+        raise BlockError(f"start value for '{var.name}': it is a constant (variability=\"constant\") "
+                         "and cannot be set", param="start_values")
+    if c == "structuralParameter":
+        raise BlockError(f"start value for '{var.name}': structural parameters cannot be set "
+                         "by the FMU block", param="start_values")
+    if c == "independent":
+        raise BlockError(f"start value for '{var.name}': it is the independent variable (time)",
+                         param="start_values")
+    if c == "input" or i in ("exact", "approx"):
+        if var.type in ("Binary", "Clock"):
+            raise BlockError(f"start value for '{var.name}': {var.type} variables cannot be set "
+                             "by the FMU block", param="start_values")
+        return
+    raise BlockError(
+        f"start value for '{var.name}': the FMU computes it (causality=\"{c}\", variability=\"{v}\", "
+        f"initial=\"{i}\"); only parameters, inputs and variables with initial=\"exact\" or \"approx\" "
+        "can be set", param="start_values")
+
+
+def _coerce_start(var, value):
+    """The start value as the Python type fmpy's setter for ``var`` expects."""
+    width = _width(var)
+    items = value if isinstance(value, list) else [value]
+    if isinstance(value, list) and len(items) != width or not isinstance(value, list) and width != 1:
+        raise BlockError(f"start value for '{var.name}' must have {width} element(s), got {len(items)}",
+                         param="start_values")
+    out = [_coerce_one(var, item) for item in items]
+    return out if isinstance(value, list) else out[0]
+
+
+def _coerce_one(var, value):
+    t = var.type
+
+    def bad(expected):
+        return BlockError(f"start value for '{var.name}' ({t}) must be {expected}, got {value!r}",
+                          param="start_values")
+
+    if t == "String":
+        if not isinstance(value, str):
+            raise bad("a string")
+        return value
+    if t == "Boolean":
+        if isinstance(value, (bool, np.bool_)) or value in (0, 1):
+            return bool(value)
+        raise bad("true or false")
+    if t == "Enumeration" and isinstance(value, str):
+        items = var.declaredType.items if var.declaredType is not None else []
+        for item in items:
+            if item.name == value:
+                return int(item.value)
+        raise bad("an item of " + (", ".join(item.name for item in items) or "its enumeration"))
+    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
+        raise bad("a number")
+    if t in _REAL_TYPES:
+        return float(value)
+    if not float(value).is_integer():
+        raise bad("an integer")
+    return int(value)
+
+
+def _log_text(log) -> str:
+    """The FMU's recent log messages (warnings and worse first) as one line."""
+    entries = list(log)
+    if not entries:
+        return ""
+    serious = [m for s, m in entries if s >= 1]
+    chosen = serious[-5:] if serious else [m for _, m in entries[-3:]]
+    text = " | ".join(" ".join(m.split()) for m in chosen if m.strip())
+    if len(text) > 600:
+        text = text[:597] + "..."
+    return f"; FMU log: {text}" if text else ""
+
+
+def _build_hint(path: Path) -> str:
+    """How to make a missing project FMU: the project's own FMUs live in fmus/."""
+    project_fmus = Path(__file__).resolve().parents[1] / "fmus"
+    try:
+        missing_project_fmu = not path.exists() and path.resolve().parent == project_fmus
+    except OSError:
+        return ""
+    return " (build the project's FMUs with `runner fmu build`)" if missing_project_fmu else ""
