@@ -156,10 +156,8 @@ class _Group:
     def __init__(self, name: str, ctype, variables: list, widths: list[int]):
         self.name = name
         self.ctype = ctype
-        vrs = []
-        for var, width in zip(variables, widths):
-            # an FMI 3.0 array is one value reference carrying `width` values
-            vrs.append(var.valueReference)
+        # an FMI 3.0 array is one value reference carrying `width` values
+        vrs = [var.valueReference for var in variables]
         self.nvr = len(vrs)
         self.n = sum(widths)
         self.vr = (ctypes.c_uint * self.nvr)(*vrs)
@@ -511,6 +509,7 @@ class FMU(DiscreteBlock):
             self._call(fmu.exitInitializationMode, "exitInitializationMode", 0.0)
             self._state = "running"
             self._last_discrete = None
+            self._inputs_time = None
             if self._me:
                 self._start_me()
             else:

@@ -247,7 +247,8 @@ class McapLog:
             self._channel_ids = []
             for spec in channels:
                 schema = json.dumps(_channel_schema(spec), separators=(",", ":")).encode()
-                schema_id = self._writer.register_schema(spec.topic, _SCHEMA_ENCODING, schema)
+                schema_id = self._writer.register_schema(
+                    f"runner.block.{spec.topic[1:]}", _SCHEMA_ENCODING, schema)
                 self._channel_ids.append(
                     self._writer.register_channel(spec.topic, _MESSAGE_ENCODING, schema_id))
             self._writer.add_metadata("run", run)
