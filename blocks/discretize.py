@@ -62,7 +62,11 @@ class DiscreteSS:
     @property
     def feedthrough(self) -> bool:
         """Whether the output at step k depends on the input at step k."""
-        return bool(np.any(self.D != 0))
+        return self._feedthrough
+
+    def __post_init__(self) -> None:
+        # Read on every output call: decide once.
+        object.__setattr__(self, "_feedthrough", bool(np.any(self.D != 0)))
 
     def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         y = x @ self.C.T

@@ -94,6 +94,11 @@ _STRUCTURED = re.compile(rf"{_IDENT}(?:{_SUBSCRIPT})?(?:\.{_IDENT}(?:{_SUBSCRIPT
 _PORT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
 
 
+def is_port_type(fmi_major: int, variable_type: str) -> bool:
+    """Whether an input/output of this FMI type becomes a port (String, Binary, Clock do not)."""
+    return variable_type in (_FMI3_GROUPS if fmi_major >= 3 else _FMI2_GROUPS)
+
+
 def port_name(variable: str) -> str:
     """The port spelling of FMI variable name ``variable`` (see the module docstring)."""
     if _STRUCTURED.fullmatch(variable):
@@ -787,7 +792,7 @@ class FMU(DiscreteBlock):
 
     def _message(self, what: str, t, log: bool = True) -> str:
         when = f" at t={t:.6g} s" if t is not None else ""
-        text = f"FMU '{self._label}': {what}{when}"
+        text = f"FMU '{self._label}'{when}: {what}"
         if log:
             text += _log_text(getattr(self, "_log", ()))
         return text
@@ -891,13 +896,9 @@ def _coerce_one(var, value):
 
 
 def _log_text(log) -> str:
-    """The FMU's recent log messages (warnings and worse first) as one line."""
-    entries = list(log)
-    if not entries:
-        return ""
-    serious = [m for s, m in entries if s >= 1]
-    chosen = serious[-5:] if serious else [m for _, m in entries[-3:]]
-    text = " | ".join(" ".join(m.split()) for m in chosen if m.strip())
+    """The FMU's last warning-or-worse log messages as one line ("" if none)."""
+    serious = [m for status, m in log if status >= 1 and m.strip()]
+    text = " | ".join(" ".join(m.split()) for m in serious[-5:])
     if len(text) > 600:
         text = text[:597] + "..."
     return f"; FMU log: {text}" if text else ""

@@ -110,6 +110,11 @@ class _Loader:
         self.overrides = overrides
         self.allow_user = allow_user
         self.problems: list[Problem] = []
+        # Diagram parameters that failed (and those using them): block parameters
+        # naming them are not evaluated, so one bad parameter is reported once.
+        self.failed_parameters: set[str] = set()
+        # The connection driving each input, the JSON path of width problems there.
+        self.input_paths: dict[Port, str] = {}
 
     def problem(self, json_path: str, message: str) -> None:
         self.problems.append(Problem(self.file, json_path, message))
@@ -166,11 +171,21 @@ class _Loader:
                 hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
                 self.problem("$.parameters", f"--set {name}: the diagram has no parameter '{name}'{hint}")
             declared[name] = value
-        try:
-            return resolve_parameters(declared)
-        except ParameterError as exc:
-            self.problem(f"$.parameters.{exc.name}" if exc.name else "$.parameters", str(exc))
-            return {}
+        # A failing parameter is dropped with everything that uses it and the rest
+        # is resolved again, so every independent bad parameter is reported.
+        pending = declared
+        while True:
+            try:
+                return resolve_parameters(pending)
+            except ParameterError as exc:
+                origin = f"--set {exc.name}: " if exc.name in self.overrides else ""
+                self.problem(f"$.parameters.{exc.name}" if exc.name else "$.parameters", f"{origin}{exc}")
+                if exc.name not in pending:
+                    self.failed_parameters |= set(pending)
+                    return {}
+                dropped = _users_of(exc.name, pending)
+                self.failed_parameters |= dropped
+                pending = {n: v for n, v in pending.items() if n not in dropped}
 
     def make_blocks(self, values: dict[str, Any], Ts: float):
         blocks: dict[str, Block] = {}
@@ -231,6 +246,9 @@ class _Loader:
             if name not in declared:
                 continue
             spec = declared[name]
+            if spec.kind not in _LITERAL_KINDS and _names_used(value) & self.failed_parameters:
+                ok = False
+                continue
             try:
                 value = _evaluate(value, spec.kind, values, evaluate_parameter)
                 if spec.kind == "path":
@@ -275,7 +293,9 @@ class _Loader:
 
     def connect(self, blocks: dict[str, Block]) -> dict[Port, Port]:
         wiring: dict[Port, Port] = {}
-        first_seen: dict[Port, str] = {}
+        first_seen = self.input_paths
+        # Inputs named by a connection whose source is already reported as wrong.
+        sourceless: set[Port] = set()
         for i, conn in enumerate(self.doc.get("connections", [])):
             where = f"$.connections[{i}]"
             if isinstance(conn, list):
@@ -285,6 +305,8 @@ class _Loader:
             src = self.port_ref(src_ref, blocks, "output", where)
             for dst_ref in dst_refs:
                 dst = self.port_ref(dst_ref, blocks, "input", where)
+                if dst is not None and src is None:
+                    sourceless.add(dst)
                 if dst is None or src is None:
                     continue
                 if dst in wiring:
@@ -295,7 +317,7 @@ class _Loader:
                 first_seen[dst] = where
         for block_id, blk in blocks.items():
             for port in blk.input_ports:
-                if (block_id, port.name) not in wiring:
+                if (block_id, port.name) not in wiring and (block_id, port.name) not in sourceless:
                     self.problem("$.connections", f"input '{block_id}.{port.name}' is not connected")
         return wiring
 
@@ -352,8 +374,8 @@ class _Loader:
                 try:
                     result = blk.infer_widths(in_w)
                 except BlockError as exc:
-                    port = f".{exc.port}" if exc.port else ""
-                    self.problem("$.connections", f"block '{block_id}{port}' ({type(blk).type_name()}): {exc}")
+                    where = self.input_paths.get((block_id, exc.port), f"$.blocks.{block_id}")
+                    self.problem(where, f"block '{block_id}' ({type(blk).type_name()}): {exc}")
                     failed.add(block_id)
                     continue
                 for name, w in result.items():
@@ -371,7 +393,8 @@ class _Loader:
                 src = wiring[(block_id, p.name)]
                 w = width[src]
                 if p.width is not None and w is not None and w != p.width:
-                    self.problem("$.connections", f"width mismatch: '{src[0]}.{src[1]}' (width {w}) drives "
+                    self.problem(self.input_paths[(block_id, p.name)],
+                                 f"width mismatch: '{src[0]}.{src[1]}' (width {w}) drives "
                                                   f"'{block_id}.{p.name}' (width {p.width})")
                 blk.in_width[p.name] = w if w is not None else p.width
             for p in blk.output_ports:
@@ -382,9 +405,38 @@ class _Loader:
                     blk.out_width[p.name] = w
 
 
+_LITERAL_KINDS = ("str", "path", "bool", "any")
+"""Parameter kinds whose JSON strings are taken literally, not evaluated."""
+
+
+def _names_used(value: Any) -> set[str]:
+    """The names the expression strings in a JSON value use (none for refused syntax)."""
+    from blocks.expression import ExpressionError, names_in
+
+    if isinstance(value, list):
+        return set().union(*map(_names_used, value)) if value else set()
+    if not isinstance(value, str):
+        return set()
+    try:
+        return names_in(value)
+    except ExpressionError:
+        return set()
+
+
+def _users_of(name: str, params: dict[str, Any]) -> set[str]:
+    """``name`` and every parameter in ``params`` that uses it, directly or through others."""
+    uses = {n: _names_used(v) for n, v in params.items()}
+    found = {name}
+    while True:
+        more = {n for n, used in uses.items() if n not in found and used & found}
+        if not more:
+            return found
+        found |= more
+
+
 def _evaluate(value: Any, kind: str, values: dict[str, Any], evaluate_parameter) -> Any:
     """A block parameter's JSON value with expression strings evaluated (numeric kinds only)."""
-    if kind in ("str", "path", "bool", "any"):
+    if kind in _LITERAL_KINDS:
         return value
     if isinstance(value, str):
         return evaluate_parameter(value, values)

@@ -84,7 +84,7 @@ def check_platform(model_description, unzipdir_or_path: str | os.PathLike, label
 
 def fmu_info_text(path: str | os.PathLike) -> str:
     """The report of ``runner fmu info``; raises FMUFileError for an unusable file."""
-    from blocks.fmu import port_name
+    from blocks.fmu import is_port_type, port_name
 
     path = Path(path)
     md = read_description(path)
@@ -131,7 +131,9 @@ def fmu_info_text(path: str | os.PathLike) -> str:
     rows = []
     for v in variables:
         vtype = v.type + (f"[{','.join(map(str, v.shape))}]" if v.shape else "")
-        port = port_name(v.name) if v.causality in ("input", "output") else ""
+        port = ""
+        if v.causality in ("input", "output"):
+            port = port_name(v.name) if is_port_type(md.fmiMajorVersion, v.type) else "(none)"
         description = " ".join((v.description or "").split())
         if len(description) > 60:
             description = description[:57] + "..."

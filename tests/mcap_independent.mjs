@@ -81,6 +81,8 @@ for await (const record of reader.readAttachments({ validateCrcs: true })) {
 
 const stats = reader.statistics;
 await handle.close();
+// JSON.stringify would print -0 as 0; hand it over as the string "-0".
+const keepNegativeZero = (key, value) => (Object.is(value, -0) ? "-0" : value);
 process.stdout.write(
   JSON.stringify({
     header: reader.header,
@@ -98,5 +100,5 @@ process.stdout.write(
     messages,
     metadata,
     attachments,
-  }),
+  }, keepNegativeZero),
 );

@@ -67,4 +67,4 @@ class Arm(base.Plant):
         theta, thetadot = x[:, 0], x[:, 1]
         tau = u[0][:, 0]
         thetaddot = 3 / (m * l**2) * (tau - b * thetadot - m * g * l / 2 * np.cos(theta))
-        return np.stack([thetadot, thetaddot], axis=1)
+        return base.columns(thetadot, thetaddot)

@@ -81,4 +81,4 @@ class BallBeam(base.Plant):
         thetaddot = (F * l * c - 2 * m1 * z * zdot * thetadot - m1 * g * z * c - m2 * g * l / 2 * c) / (
             m2 * l**2 / 3 + m1 * z**2
         )
-        return np.stack([zdot, thetadot, zddot, thetaddot], axis=1)
+        return base.columns(zdot, thetadot, zddot, thetaddot)

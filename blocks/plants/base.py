@@ -111,4 +111,13 @@ class Plant(ContinuousBlock):
 
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
         x = self.x
-        return tuple(x[:, i : i + 1].copy() for i in self._out_index) + (x.copy(),)
+        # Views suffice: the engine copies outputs into its signal buffer.
+        return tuple(x[:, i : i + 1] for i in self._out_index) + (x,)
+
+
+def columns(*cols: np.ndarray) -> np.ndarray:
+    """``(batch, len(cols))`` array from per-column ``(batch,)`` arrays (cheaper than np.stack)."""
+    out = np.empty((cols[0].shape[0], len(cols)))
+    for i, col in enumerate(cols):
+        out[:, i] = col
+    return out

@@ -63,4 +63,4 @@ class MassSpringDamper(base.Plant):
         z, zdot = x[:, 0], x[:, 1]
         F = u[0][:, 0]
         zddot = (F - v["b"] * zdot - v["k"] * z) / v["m"]
-        return np.stack([zdot, zddot], axis=1)
+        return base.columns(zdot, zddot)

@@ -88,4 +88,4 @@ class Pendulum(base.Plant):
         det = M11 * M22 - M12**2
         zddot = (M22 * r1 - M12 * r2) / det
         thetaddot = (M11 * r2 - M12 * r1) / det
-        return np.stack([zdot, thetadot, zddot, thetaddot], axis=1)
+        return base.columns(zdot, thetadot, zddot, thetaddot)

@@ -73,4 +73,4 @@ class Satellite(base.Plant):
         coupling = b * (thetadot - phidot) + k * (theta - phi)
         thetaddot = (tau - coupling) / Js
         phiddot = coupling / Jp
-        return np.stack([thetadot, phidot, thetaddot, phiddot], axis=1)
+        return base.columns(thetadot, phidot, thetaddot, phiddot)

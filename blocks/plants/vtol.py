@@ -109,4 +109,4 @@ class VTOL(base.Plant):
         zddot = (-F * np.sin(theta) - mu * zdot) / mass
         hddot = -g + F * np.cos(theta) / mass
         thetaddot = d * (fr - fl) / (Jc + 2 * mr * d**2)
-        return np.stack([zdot, hdot, thetadot, zddot, hddot, thetaddot], axis=1)
+        return base.columns(zdot, hdot, thetadot, zddot, hddot, thetaddot)
