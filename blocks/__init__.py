@@ -12,6 +12,8 @@ BLOCK_MODULES = (
     "blocks.dynamics",
     "blocks.disturbances",
     "blocks.control",
+    "blocks.feedback",
+    "blocks.observers",
     "blocks.plants.arm",
     "blocks.plants.pendulum",
     "blocks.plants.satellite",

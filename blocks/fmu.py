@@ -174,9 +174,15 @@ class _Group:
         self.get = self.set = None
 
     def bind(self, fmu, fmi3: bool) -> None:
-        """Bind the get/set calls to a live instance (after each instantiate)."""
-        getter = getattr(fmu, f"fmi{3 if fmi3 else 2}Get{self.name}")
-        setter = getattr(fmu, f"fmi{3 if fmi3 else 2}Set{self.name}")
+        """Bind the get/set calls to a live instance (after each instantiate).
+
+        They call the library's functions directly (fmpy set their argument
+        types) and return the FMI status, which :meth:`FMU._call` checks.
+        """
+        prefix = "fmi3" if fmi3 else "fmi2"
+        self.get_name, self.set_name = f"{prefix}Get{self.name}", f"{prefix}Set{self.name}"
+        getter = getattr(fmu.dll, self.get_name)
+        setter = getattr(fmu.dll, self.set_name)
         comp, vr, nvr, values, n = fmu.component, self.vr, self.nvr, self.values, self.n
         if fmi3:
             self.get = lambda: getter(comp, vr, nvr, values, n)
@@ -443,7 +449,7 @@ class FMU(DiscreteBlock):
     def _build_groups(self) -> None:
         self._in_groups, self._in_map = self._make_groups(self._in_vars, split_discrete=self._me)
         self._out_groups, self._out_map = self._make_groups(self._out_vars, split_discrete=False)
-        self._inputs_time = None
+        self._has_feedthrough = bool(self.feedthrough)
 
     def _make_groups(self, variables: list, split_discrete: bool):
         """One :class:`_Group` per FMI type (model exchange: discrete inputs apart).
@@ -473,7 +479,14 @@ class FMU(DiscreteBlock):
         kwargs = dict(guid=self._md.guid, unzipDirectory=str(self._unzipdir),
                       modelIdentifier=self._model_identifier,
                       instanceName=self.p["instance_name"] or self.name)
+        # Log what explains a failure, not every call: an FMI 2.0 FMU that declares
+        # the standard status categories gets those (OpenModelica logs each call
+        # otherwise); an FMI 3.0 FMU logs all its categories (PythonFMU3 files
+        # its errors under no category); other FMI 2.0 FMUs log at their default.
         categories = [c.name for c in self._md.logCategories if c.name in _STATUS_CATEGORIES]
+        if self._fmi3:
+            categories = []
+        logging_on = self._fmi3 or bool(categories)
         try:
             if self._fmi3:
                 from fmpy.fmi3 import FMU3Slave
@@ -484,17 +497,17 @@ class FMU(DiscreteBlock):
                 def log_message(env, status, category, message):
                     log.append((status, (message or b"").decode("utf-8", "replace")))
 
-                fmu.instantiate(loggingOn=bool(categories), logMessage=log_message)
+                fmu.instantiate(loggingOn=logging_on, logMessage=log_message)
             else:
                 from fmpy.fmi2 import FMU2Model, FMU2Slave
 
                 fmu = (FMU2Model if self._me else FMU2Slave)(**kwargs)
-                fmu.instantiate(callbacks=_fmi2_callbacks(self._env_id), loggingOn=bool(categories))
+                fmu.instantiate(callbacks=_fmi2_callbacks(self._env_id), loggingOn=logging_on)
         except Exception as exc:  # fmpy raises plain Exception for load/instantiate failures
             raise StepError(self._message(f"cannot instantiate ({' '.join(str(exc).split())})", None)) from None
         self._fmu = fmu
         self._state = "instantiated"
-        if categories:
+        if logging_on:
             self._call(fmu.setDebugLogging, "setDebugLogging", None, True, categories)
         for group in self._in_groups + self._out_groups:
             group.bind(fmu, self._fmi3)
@@ -514,7 +527,6 @@ class FMU(DiscreteBlock):
             self._call(fmu.exitInitializationMode, "exitInitializationMode", 0.0)
             self._state = "running"
             self._last_discrete = None
-            self._inputs_time = None
             if self._me:
                 self._start_me()
             else:
@@ -543,7 +555,10 @@ class FMU(DiscreteBlock):
 
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
         if self._me:
-            self._set_inputs(t, u)
+            # without feedthrough the engine may call output() before the
+            # inputs of this sample exist: they are set in update() then
+            if self._has_feedthrough:
+                self._set_inputs(t, u)
             self._call(self._fmu.setTime, "fmi2SetTime", t, t)
             self._read_outputs(t)
         return self._y
@@ -604,12 +619,9 @@ class FMU(DiscreteBlock):
             if early:
                 self._fail(f"fmi3DoStep({t:.6g}, {h:.6g}) returned early at t={last:.6g} s", t)
             return
-        from fmpy.fmi1 import FMICallException
-
-        try:
-            fmu.fmi2DoStep(fmu.component, t, h, 1)
-        except FMICallException as exc:
-            if exc.status == 2:
+        status = fmu.dll.fmi2DoStep(fmu.component, t, h, 1)
+        if status > 1:
+            if status == 2:
                 terminated = False
                 try:
                     terminated = fmu.getBooleanStatus(3)  # fmi2Terminated
@@ -617,8 +629,9 @@ class FMU(DiscreteBlock):
                     pass
                 what = "FMU asked to terminate the simulation" if terminated else "FMU discarded the step"
                 self._fail(f"{what} in fmi2DoStep({t:.6g}, {h:.6g})", t)
-            self._record_status(exc.status)
-            self._fail(f"fmi2DoStep({t:.6g}, {h:.6g}) returned {_STATUS[exc.status]}", t)
+            self._record_status(status)
+            self._fail(f"fmi2DoStep({t:.6g}, {h:.6g}) returned "
+                       f"{_STATUS[status] if status < len(_STATUS) else status}", t)
 
     # -- model exchange -----------------------------------------------------------
     def _start_me(self) -> None:
@@ -670,11 +683,11 @@ class FMU(DiscreteBlock):
         return self._z_view.copy()
 
     def _derivative(self, t: float, x: np.ndarray, u) -> np.ndarray:
-        fmu = self._fmu
+        dll, comp = self._fmu.dll, self._fmu.component
         self._x_view[:] = x[0]
-        self._call(fmu.setTime, "fmi2SetTime", t, t)
-        self._call(fmu.setContinuousStates, "fmi2SetContinuousStates", t, self._x_c, self._nx)
-        self._call(fmu.getDerivatives, "fmi2GetDerivatives", t, self._dx_c, self._nx)
+        self._call(dll.fmi2SetTime, "fmi2SetTime", t, comp, t)
+        self._call(dll.fmi2SetContinuousStates, "fmi2SetContinuousStates", t, comp, self._x_c, self._nx)
+        self._call(dll.fmi2GetDerivatives, "fmi2GetDerivatives", t, comp, self._dx_c, self._nx)
         return self._dx_view.copy().reshape(1, self._nx)
 
     def _step_me(self, t: float) -> None:
@@ -715,8 +728,6 @@ class FMU(DiscreteBlock):
 
     # -- inputs and outputs ---------------------------------------------------------
     def _set_inputs(self, t: float, u: list[np.ndarray]) -> None:
-        if self._inputs_time == t:
-            return  # output() already set these same inputs at this sample
         for (group, sl, var), value in zip(self._in_map, u):
             v = value[0]
             if var.type in _REAL_TYPES:
@@ -733,7 +744,7 @@ class FMU(DiscreteBlock):
                 # discrete inputs may only change in event mode (FMI 2.0 model exchange)
                 self._call(self._fmu.enterEventMode, "fmi2EnterEventMode", t)
                 for g in discrete:
-                    self._call(g.set, "set" + g.name, t)
+                    self._call(g.set, g.set_name, t)
                 self._event_iteration(t)
                 self._call(self._fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", t)
                 self._call(self._fmu.getContinuousStates, "fmi2GetContinuousStates", t, self._x_c, self._nx)
@@ -741,13 +752,11 @@ class FMU(DiscreteBlock):
                 self._last_discrete = snapshot
         for g in self._in_groups:
             if not g.discrete:
-                self._call(g.set, "set" + g.name, t)
-        if self._me:
-            self._inputs_time = t
+                self._call(g.set, g.set_name, t)
 
     def _read_outputs(self, t: float) -> None:
         for g in self._out_groups:
-            self._call(g.get, "get" + g.name, t)
+            self._call(g.get, g.get_name, t)
         ys = []
         for g, sl, var in self._out_map:
             y = g.view[sl].astype(float).reshape(1, -1)
@@ -772,14 +781,23 @@ class FMU(DiscreteBlock):
 
     # -- calls, errors, cleanup -----------------------------------------------------
     def _call(self, func, what: str, t, *args):
+        """``func(*args)``; a status worse than Warning stops the run with the FMU's log.
+
+        ``func`` is an fmpy method (which raises on such a status) or a raw
+        library function (which returns the status as an int).
+        """
         from fmpy.fmi1 import FMICallException
 
         try:
-            return func(*args)
+            result = func(*args)
         except FMICallException as exc:
-            self._record_status(exc.status)
-            name = what if what.startswith("fmi") else exc.function
-            self._fail(f"{name} returned {_STATUS[exc.status] if 0 <= exc.status < 6 else exc.status}", t)
+            status, what = exc.status, what if what.startswith("fmi") else exc.function
+        else:
+            if type(result) is not int or result <= 1:
+                return result
+            status = result
+        self._record_status(status)
+        self._fail(f"{what} returned {_STATUS[status] if 0 <= status < len(_STATUS) else status}", t)
 
     def _record_status(self, status: int) -> None:
         if status >= 4:

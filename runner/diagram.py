@@ -117,7 +117,8 @@ class _Loader:
         self.input_paths: dict[Port, str] = {}
 
     def problem(self, json_path: str, message: str) -> None:
-        self.problems.append(Problem(self.file, json_path, message))
+        # One line per problem, even when a message quotes a multi-line repr.
+        self.problems.append(Problem(self.file, json_path, " ".join(message.split())))
 
     def fail_if_problems(self) -> None:
         if self.problems:
@@ -247,6 +248,13 @@ class _Loader:
                 continue
             spec = declared[name]
             if spec.kind not in _LITERAL_KINDS and _names_used(value) & self.failed_parameters:
+                ok = False
+                continue
+            if spec.kind not in _LITERAL_KINDS and _has_null(value):
+                # numpy would read null as NaN and the run would fail later, far from the cause.
+                hint = "" if spec.required else " (omit the parameter to use its default)"
+                self.problem(f"{where}.{name}", f"block '{block_id}' ({cls.type_name()}): parameter '{name}': "
+                                                f"null is not a number{hint}")
                 ok = False
                 continue
             try:
@@ -421,6 +429,10 @@ def _names_used(value: Any) -> set[str]:
         return names_in(value)
     except ExpressionError:
         return set()
+
+
+def _has_null(value: Any) -> bool:
+    return value is None or isinstance(value, list) and any(map(_has_null, value))
 
 
 def _users_of(name: str, params: dict[str, Any]) -> set[str]:

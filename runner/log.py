@@ -44,15 +44,17 @@ step appended before the stop.
 
 Rows are buffered in a preallocated ``(chunk_steps, row_width)`` array and formatted a
 chunk at a time: one ``%``-format per step yields every channel's message of that step.
-Chunks are zstd-compressed: on this workload it costs no measurable speed against lz4
-or no compression (the per-message overhead of the writer dominates) and gives the
-smallest files.
+Chunks are lz4-compressed. Measured (CPU time, 10 blocks, 2.8 values per message,
+smooth full-precision signals): uncompressed 201k messages/s and 22.8 MB, lz4 196k
+and 14.8 MB, zstd 184k and 10.0 MB. lz4 costs little speed for a third off the size;
+the mcap writer's own per-message work (about 3.5 us) is the bulk of the time.
 """
 
 from __future__ import annotations
 
 import hashlib
 import json
+import math
 import os
 import platform
 import signal
@@ -242,7 +244,7 @@ class McapLog:
             os.makedirs(parent, exist_ok=True)
         self._file = open(self.part_path, "wb")
         try:
-            self._writer = Writer(self._file, compression=CompressionType.ZSTD)
+            self._writer = Writer(self._file, compression=CompressionType.LZ4)
             self._writer.start(library=f"runner.log; mcap-python/{run['mcap']}")
             self._channel_ids = []
             for spec in channels:
@@ -280,7 +282,7 @@ class McapLog:
         """Log step ``k`` at time ``t`` (s, >= 0); ``row`` (length ``row_width``) is copied."""
         if self._closed:
             raise ValueError(f"append to closed log {self.path}")
-        if not t >= 0:
+        if not (t >= 0 and math.isfinite(t)):
             raise ValueError(f"log time must be finite and >= 0, got t={t!r}")
         if not 0 <= k <= 0xFFFFFFFF:
             raise ValueError(f"step index must fit in uint32, got k={k!r}")
@@ -321,6 +323,13 @@ class McapLog:
 
     def close(self, status: str = "ok", message: str = "") -> None:
         """Write buffered steps and the ``run_status`` record, finalize, rename to ``path``.
+
+        Parameters
+        ----------
+        status : str
+            ``"ok"``, ``"error"`` or ``"interrupted"``.
+        message : str
+            Why the run stopped (empty for a run that completed).
 
         Calling it again does nothing.
         """
@@ -485,7 +494,7 @@ def describe(path: str | os.PathLike) -> str:
     for name, record in metadata.items():
         lines.append(f"metadata {name}:")
         key_width = max((len(key) for key in record), default=0)
-        lines.extend(f"  {key:<{key_width}}  {value}" for key, value in record.items())
+        lines.extend(f"  {key:<{key_width}}  {value}".rstrip() for key, value in record.items())
     for name, media_type, size in attachments:
         lines.append(f"attachment {name}: {media_type}, {size} bytes")
     return "\n".join(lines)

@@ -246,8 +246,13 @@ def test_compensators_are_the_books(params, name):
     ("satellite", "alpha", lambda: 0.0),
 ])
 def test_loaded_blocks_carry_the_gains(diagram, block, param, value):
-    assert np.asarray(diagram.blocks[block].p[param], dtype=float).item() == pytest.approx(value(), rel=1e-12, abs=1e-12)
+    got = np.asarray(diagram.blocks[block].p[param], dtype=float).item()
+    assert got == pytest.approx(value(), rel=1e-12, abs=1e-12)
+
+
+def test_timing(diagram):
     assert diagram.Ts == TS
+    assert diagram.n_steps == T_FINAL_STEPS
 
 
 # -- 2. stability on the full 4-state plant -----------------------------------------------------

@@ -36,7 +36,8 @@ SIGNALS = {  # "block.port" -> row columns, written out by hand from CHANNELS
     "src.out": 0, "plant.theta": 1, "plant.state": slice(2, 5),
     "ctrl.e": slice(6, 9), "ctrl.u": 5,
 }
-DIAGRAM = json.dumps({"name": "loop", "description": "θ feedback, 100 %", "Ts": TS}, ensure_ascii=False)
+DIAGRAM = json.dumps({"name": "loop", "description": "θ feedback, 100 %", "Ts": TS},
+                     ensure_ascii=False)
 METADATA = {"Ts": repr(TS), "t_final": "1.0", "seed": "7", "runner": "0.1.0"}
 TOKENS = {"NaN": math.nan, "Infinity": math.inf, "-Infinity": -math.inf}
 NODE_PACKAGES = ["@mcap/core@2.2.2", "@mcap/support@1.1.0"]
@@ -466,6 +467,7 @@ def test_bad_construction_is_refused_before_any_file_is_made(log_path, changes, 
     (0, 0.0, np.zeros((1, 10)), "row must have shape (10,), got (1, 10)"),
     (0, -0.01, np.zeros(10), "log time must be finite and >= 0, got t=-0.01"),
     (0, math.nan, np.zeros(10), "log time must be finite and >= 0, got t=nan"),
+    (0, math.inf, np.zeros(10), "log time must be finite and >= 0, got t=inf"),
     (-1, 0.0, np.zeros(10), "step index must fit in uint32, got k=-1"),
     (2 ** 32, 0.0, np.zeros(10), "step index must fit in uint32, got k=4294967296"),
 ])
@@ -474,3 +476,16 @@ def test_bad_append_is_refused(log_path, k, t, row, message):
         with pytest.raises(ValueError, match=re.escape(message)):
             log.append(k, t, row)
     assert read_log(log_path).t.shape == (0,)
+
+
+def test_port_names_needing_json_escapes_round_trip(log_path):
+    names = ['θ%s', 'say "hi"', "back\\slash\nnewline"]
+    channels = [ChannelSpec("/odd", [(name, 1, i) for i, name in enumerate(names)])]
+    rows = make_rows(4)[:, :3]
+    with McapLog(log_path, channels=channels, row_width=3, diagram_text=DIAGRAM,
+                 diagram_name="odd", metadata={}) as log:
+        for k, row in enumerate(rows):
+            log.append(k, k * TS, row)
+    result = read_log(log_path)
+    for i, name in enumerate(names):
+        np.testing.assert_array_equal(result[f"odd.{name}"], rows[:, i])

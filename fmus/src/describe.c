@@ -27,6 +27,8 @@ int main(void)
     const ModelInfo *m = &MODEL;
     printf("{\"name\": ");
     print_string(m->name);
+    printf(", \"guid\": ");
+    print_string(m->guid);
     printf(", \"description\": ");
     print_string(m->description);
     printf(", \"n_states\": %d, \"first_initial_state\": %d, \"first_output\": %d, \"variables\": [\n",

@@ -2,9 +2,8 @@
  * FMI 2.0 co-simulation interface for any plant of plant.h (state machine
  * and checks in instance.c).
  *
- * Linked with instance.c, plant.c and one model file; runner/fmu_build.py
- * compiles it with -DMODEL_GUID="{...}", the guid of the generated
- * modelDescription.xml. fmi2DoStep(t, h) runs `substeps` RK4 steps of size
+ * Linked with instance.c, plant.c and one model file (which holds the guid
+ * of its modelDescription.xml). fmi2DoStep(t, h) runs `substeps` RK4 steps of size
  * h/substeps with the inputs held. The outputs are the states, so no output
  * depends on an input within a step. Errors always reach the logger
  * (whatever loggingOn says); there are no debug messages.
@@ -15,10 +14,6 @@
 
 #include "fmi2Functions.h"
 #include "instance.h"
-
-#ifndef MODEL_GUID
-#error "define MODEL_GUID, the guid of modelDescription.xml (runner/fmu_build.py does)"
-#endif
 
 /* The FMI 2.0 logger takes a printf format, so a '%' in the text is doubled. */
 static void log_error(fmi2CallbackLogger logger, fmi2ComponentEnvironment environment, const char *name,
@@ -85,9 +80,9 @@ fmi2Component fmi2Instantiate(fmi2String instanceName, fmi2Type fmuType, fmi2Str
         log_error(logger, environment, instanceName, text);
         return NULL;
     }
-    if (!fmuGUID || strcmp(fmuGUID, MODEL_GUID) != 0) {
+    if (!fmuGUID || strcmp(fmuGUID, MODEL.guid) != 0) {
         snprintf(text, sizeof text, "fmi2Instantiate: guid %s does not match this binary's %s",
-                 fmuGUID ? fmuGUID : "(null)", MODEL_GUID);
+                 fmuGUID ? fmuGUID : "(null)", MODEL.guid);
         log_error(logger, environment, instanceName, text);
         return NULL;
     }

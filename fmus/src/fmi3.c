@@ -2,9 +2,8 @@
  * FMI 3.0 co-simulation interface for any plant of plant.h (state machine
  * and checks in instance.c).
  *
- * Linked with instance.c, plant.c and one model file; runner/fmu_build.py
- * compiles it with -DMODEL_GUID="{...}", the instantiation token of the
- * generated modelDescription.xml. fmi3DoStep(t, h) runs `substeps` RK4 steps
+ * Linked with instance.c, plant.c and one model file (which holds the
+ * instantiation token of its modelDescription.xml). fmi3DoStep(t, h) runs `substeps` RK4 steps
  * of size h/substeps with the inputs held and always completes the step (no
  * event mode, no early return, no intermediate updates). Exit from
  * initialization mode goes straight to step mode. Errors always reach the
@@ -19,10 +18,6 @@
 
 #include "fmi3Functions.h"
 #include "instance.h"
-
-#ifndef MODEL_GUID
-#error "define MODEL_GUID, the instantiation token of modelDescription.xml (runner/fmu_build.py does)"
-#endif
 
 static void emit(const Instance *inst, const char *text)
 {
@@ -98,9 +93,9 @@ fmi3Instance fmi3InstantiateCoSimulation(fmi3String instanceName, fmi3String ins
                                          fmi3IntermediateUpdateCallback intermediateUpdate)
 {
     char reason[512];
-    if (!instantiationToken || strcmp(instantiationToken, MODEL_GUID) != 0) {
+    if (!instantiationToken || strcmp(instantiationToken, MODEL.guid) != 0) {
         snprintf(reason, sizeof reason, "the instantiation token %s does not match this binary's %s",
-                 instantiationToken ? instantiationToken : "(null)", MODEL_GUID);
+                 instantiationToken ? instantiationToken : "(null)", MODEL.guid);
         return refuse(instanceName, instanceEnvironment, logMessage, reason);
     }
     if (eventModeUsed)

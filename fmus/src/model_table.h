@@ -14,7 +14,8 @@
  * which reads parameter p as v[P_p], input u as v[U_u] and state s as x[S_s],
  * and writes dx[S_s]. Every model also gets the integer parameter
  * "substeps" (RK4 steps per doStep) and one fixed parameter "<s>0" per state
- * for its initial value; the states are the outputs.
+ * for its initial value; the states are the outputs. MODEL_GUID (a string
+ * literal) comes from the compiler command line.
  */
 #ifndef MODEL_TABLE_H
 #define MODEL_TABLE_H
@@ -67,8 +68,13 @@ static const VariableInfo VARIABLES_[N_VARIABLES] = {
 
 static void derivative(const double *v, const double *x, double *dx);
 
+#ifndef MODEL_GUID
+#error "define MODEL_GUID, the guid of modelDescription.xml (runner/fmu_build.py does)"
+#endif
+
 const ModelInfo MODEL = {
     MODEL_NAME,
+    MODEL_GUID,
     MODEL_DESCRIPTION,
     N_VARIABLES,
     N_STATES,

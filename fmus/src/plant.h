@@ -39,6 +39,7 @@ typedef void (*DerivativeFunction)(const double *v, const double *x, double *dx)
 
 typedef struct {
     const char *name;
+    const char *guid; /* of modelDescription.xml: the FMI 2.0 guid, the FMI 3.0 instantiation token */
     const char *description;
     int n_variables;
     int n_states;
