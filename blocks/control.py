@@ -31,12 +31,18 @@ class PID(DiscreteBlock):
     ``|D[k]| < threshold`` (the book's ``if abs(thetadot) < 0.05``),
     ``"back_calculation"`` applies the last line (only where ``ki != 0``, as
     the book), ``"both"`` does both (the book's arm listing), ``"none"``
-    neither. ``ff`` is 0 unless ``feedforward`` is true; it is added before
-    the saturation, so back-calculation keeps the total effort at the limit.
+    neither. The back-calculation is the ``Ts/ki`` form of the book's arm
+    listing: each sample removes the fraction ``Ts`` of the excess
+    ``u_unsat - u`` from ``ki I`` (a decay rate of 1/s), where the chapter's
+    derivation (``1/ki``) would remove all of it. ``ff`` is 0 unless
+    ``feedforward`` is true; it is added before the saturation, so the
+    saturation and the back-calculation act on the total effort.
 
-    Initial values are the book's: ``I[-1] = D[-1] = e[-1] = y[-1] = 0``, so
-    a nonzero first sample ``y[0]`` gives the same first-sample derivative
-    kick and half trapezoid ``Ts/2 e[0]`` as the book's code.
+    Initial values are the book's: ``I[-1] = D[-1] = e[-1] = 0`` and
+    ``y[-1] = y0 = 0``, so a nonzero first sample ``y[0]`` gives the same
+    first-sample derivative kick and half trapezoid ``Ts/2 e[0]`` as the
+    book's code; setting ``y0`` to the plant's initial output removes the
+    kick of derivative-on-measurement loops that start away from zero.
 
     :meth:`output` evaluates the whole sample from the stored state and the
     current inputs (``r``, ``y`` and ``ff`` reach ``u`` in the same step) and
@@ -77,6 +83,9 @@ class PID(DiscreteBlock):
         required by ``"derivative_threshold"`` and ``"both"``.
     feedforward : bool
         Add the ``ff`` input.
+    y0 : float or vector
+        ``y[-1]``, the measurement before the first sample (unit of y;
+        default 0 as the book).
     """
 
     parameters = {
@@ -94,6 +103,7 @@ class PID(DiscreteBlock):
         "threshold": Param(None, "", "integrate only while |D| < threshold (unit of y per s)",
                            kind="vector"),
         "feedforward": Param(False, "", "add the ff input before the saturation", kind="bool"),
+        "y0": Param(0.0, "", "measurement before the first sample, y[-1] (unit of y)", kind="vector"),
     }
 
     def setup(self) -> None:
@@ -159,7 +169,7 @@ class PID(DiscreteBlock):
         self._integrator = np.zeros((batch, n))
         self._derivative = np.zeros((batch, n))
         self._error_d1 = np.zeros((batch, n))
-        self._y_d1 = np.zeros((batch, n))
+        self._y_d1 = np.broadcast_to(self._per_element("y0", p["y0"], n, 0.0), (batch, n)).copy()
 
     def _sample(self, u: list[np.ndarray]):
         r, y = u[0], u[1]

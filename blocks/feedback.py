@@ -12,7 +12,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param, as_batch
+from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param
 
 __all__ = ["StateFeedback", "Mixer"]
 
@@ -21,13 +21,15 @@ def _shape(M: np.ndarray) -> str:
     return "x".join(map(str, M.shape))
 
 
-def _elements(name: str, value, size: int, why: str) -> np.ndarray:
+def elements(name: str, value, size: int, why: str, finite: bool = True) -> np.ndarray:
     """Parameter ``name`` as ``(size,)``: a scalar is repeated; else it must have ``size`` elements."""
     arr = np.asarray(value, dtype=float).reshape(-1)
     if arr.size not in (1, size):
         raise BlockError(f"parameter '{name}' must have {size} elements ({why}), got {arr.size}", param=name)
-    if not np.all(np.isfinite(arr)):
+    if finite and not np.all(np.isfinite(arr)):
         raise BlockError(f"parameter '{name}' must be finite", param=name)
+    if np.any(np.isnan(arr)):
+        raise BlockError(f"parameter '{name}' must not be NaN", param=name)
     return np.broadcast_to(arr, (size,)).copy()
 
 
@@ -187,9 +189,9 @@ class StateFeedback(DiscreteBlock):
                     raise BlockError(f"parameter '{name}' is only used when 'integrator' is true", param=name)
             self.kr = self._gain("kr", p["kr"], m, None)
             m_r = self.kr.shape[1]
-        self.x_e = _elements("x_e", p["x_e"], n, f"K has {n} columns")
-        self.u_e = _elements("u_e", p["u_e"], m, f"K has {m} rows")
-        self.r_e = _elements("r_e", p["r_e"], m_r, f"the reference width is {m_r}")
+        self.x_e = elements("x_e", p["x_e"], n, f"K has {n} columns")
+        self.u_e = elements("u_e", p["u_e"], m, f"K has {m} rows")
+        self.r_e = elements("r_e", p["r_e"], m_r, f"the reference width is {m_r}")
         self.lower, self.upper = self._limits(m)
         if p["integrator"]:
             self._setup_gate(n, m_r)
@@ -219,6 +221,7 @@ class StateFeedback(DiscreteBlock):
     @staticmethod
     def _gain(name: str, G: np.ndarray, m: int, m_r: int | None) -> np.ndarray:
         """Gain ``name`` as an m x m_r matrix; a scalar is that multiple of the identity (0: zeros)."""
+        G = np.atleast_2d(np.asarray(G, dtype=float))
         if not np.all(np.isfinite(G)):
             raise BlockError(f"parameter '{name}' must be finite", param=name)
         if G.shape == (1, 1) and (m > 1 or m_r not in (None, 1)):
@@ -242,19 +245,13 @@ class StateFeedback(DiscreteBlock):
             for name in ("lower", "upper"):
                 if p[name] is not None:
                     raise BlockError(f"parameter '{name}' cannot be combined with 'limit'", param=name)
-            upper = _elements("limit", p["limit"], m, f"K has {m} rows") if np.all(
-                np.isfinite(p["limit"])) else np.broadcast_to(p["limit"], (m,)).copy()
+            upper = elements("limit", p["limit"], m, f"K has {m} rows", finite=False)
             if np.any(upper < 0):
                 raise BlockError("parameter 'limit' must be nonnegative", param="limit")
             return -upper, upper
-        bounds = []
-        for name, default in (("lower", -np.inf), ("upper", np.inf)):
-            value = np.asarray(default if p[name] is None else p[name], dtype=float).reshape(-1)
-            if value.size not in (1, m):
-                raise BlockError(f"parameter '{name}' must have {m} elements (K has {m} rows), "
-                                 f"got {value.size}", param=name)
-            bounds.append(np.broadcast_to(value, (m,)).copy())
-        lower, upper = bounds
+        lower, upper = (elements(name, default if p[name] is None else p[name], m, f"K has {m} rows",
+                                 finite=False)
+                        for name, default in (("lower", -np.inf), ("upper", np.inf)))
         if np.any(lower > upper):
             raise BlockError("parameter 'lower' must not exceed 'upper'", param="lower")
         return lower, upper
@@ -318,9 +315,7 @@ class StateFeedback(DiscreteBlock):
 
     def update(self, t: float, u: list[np.ndarray]) -> None:
         if self.p["integrator"]:
-            integrator, error = self._next
-            self._integrator = np.array(np.broadcast_to(integrator, self._integrator.shape))
-            self._error_d1 = np.array(np.broadcast_to(error, self._error_d1.shape))
+            self._integrator, self._error_d1 = self._next
 
 
 class Mixer(FunctionBlock):
@@ -373,6 +368,6 @@ class Mixer(FunctionBlock):
 
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
         F, tau = u
-        half_torque = tau / self.p["d"]
+        difference = tau / self.p["d"]  # fr - fl
         f_max = self.p["f_max"]
-        return (np.clip((F + half_torque) / 2, 0.0, f_max), np.clip((F - half_torque) / 2, 0.0, f_max))
+        return (np.clip((F + difference) / 2, 0.0, f_max), np.clip((F - difference) / 2, 0.0, f_max))

@@ -324,7 +324,7 @@ class FMU(DiscreteBlock):
             raise BlockError("parameter 'divergence_limit' must be positive", param="divergence_limit")
         self._by_name = {v.name: v for v in md.modelVariables}
         self._declare_ports(md)
-        self._start = self._check_start_values(md)
+        self._start = self._check_start_values(self.p["start_values"])
         if not self._me:
             self._check_step_size(md)
         self._declare_feedthrough(md)
@@ -373,8 +373,7 @@ class FMU(DiscreteBlock):
         for var in outputs:
             self.declare_output(port_name(var.name), _width(var), _unit(var), var.description or "")
 
-    def _check_start_values(self, md) -> list[tuple]:
-        values = self.p["start_values"]
+    def _check_start_values(self, values) -> list[tuple]:
         if values is None:
             values = {}
         if not isinstance(values, dict):
@@ -583,16 +582,11 @@ class FMU(DiscreteBlock):
 
         Uses ``fmi2Reset``/``fmi3Reset`` (re-instantiates when the FMU refuses),
         then applies the start values again: this block's ``start_values``,
-        updated with ``start_values`` when given (checked like the parameter).
-        A sweep calls it between runs instead of finalize + initialize.
+        updated for this run with ``start_values`` when given (checked like
+        the parameter). A sweep calls it between runs instead of finalize +
+        initialize.
         """
-        if start_values:
-            merged = {**(self.p["start_values"] or {}), **start_values}
-            saved, self.p["start_values"] = self.p["start_values"], merged
-            try:
-                self._start = self._check_start_values(self._md)
-            finally:
-                self.p["start_values"] = saved
+        self._start = self._check_start_values({**(self.p["start_values"] or {}), **(start_values or {})})
         if self._fmu is None:
             raise StepError(self._message("reset() before initialize() or after finalize()", None))
         self._log.clear()
@@ -698,10 +692,15 @@ class FMU(DiscreteBlock):
         a = t
         i = 0
         while i < n:
+            if self._next_event <= a + tiny:
+                self._handle_event(a)
+                if self._next_event <= a + tiny:
+                    self._fail(f"FMU asks for a time event at t={self._next_event:.6g} s, which is not "
+                               "after the current time", a)
+                self._z_old = self._indicators(a)
             b = t + (i + 1) * h
-            stop = b
-            if self._next_event < b - tiny:
-                stop = max(self._next_event, a)
+            # a substep ends exactly at a time event inside it
+            stop = self._next_event if self._next_event < b - tiny else b
             if self._nx:
                 self.x = rk4(self._derivative, a, self.x, None, stop - a, 1)
                 self._x_view[:] = self.x[0]
@@ -768,7 +767,7 @@ class FMU(DiscreteBlock):
     def _check_values(self, what: str, names: list[str], values: np.ndarray, t: float) -> None:
         """Stop the run as diverged if a value is non-finite or beyond ``divergence_limit``."""
         limit = self.p["divergence_limit"]
-        bad = ~(np.abs(values) <= limit)
+        bad = ~np.isfinite(values) | (np.abs(values) > limit)
         if not np.any(bad):
             return
         j = int(np.argmax(bad))
@@ -844,7 +843,7 @@ def _unit(var) -> str:
 
 
 def _suggest(name: str, names: list[str]) -> str:
-    close = difflib.get_close_matches(name, names, n=3, cutoff=0.6)
+    close = difflib.get_close_matches(name, names, n=3, cutoff=0.5)
     if close:
         return f" (did you mean {', '.join(repr(c) for c in close)}?)"
     return " (`runner fmu info FMU` lists its variables)"

@@ -23,7 +23,8 @@ component of a wider port on that axis) or ``"block.port[i]"`` (one component).
 
 Response, observer and plant panels go in one column; with observer panels, those take
 a second column. More than six panels of other kinds wrap into two columns.
-matplotlib is imported only when a figure is drawn, with the non-interactive Agg backend.
+matplotlib is imported only when a figure is drawn and used through its Agg canvas
+directly (no pyplot, so no global backend switch in the caller's session).
 """
 
 from __future__ import annotations
@@ -285,24 +286,18 @@ def plot_log(log_path: str | os.PathLike, out_path: str | os.PathLike | None = N
     title = name if log.status == "ok" else f"{name} (run {log.status})"
     fig = _draw(log.t, left, right, title, note)
     out.parent.mkdir(parents=True, exist_ok=True)
-    try:
-        fig.savefig(out, dpi=100)
-    finally:
-        import matplotlib.pyplot as plt
-
-        plt.close(fig)
+    fig.savefig(out, dpi=100)
     return out
 
 
 def _draw(t: np.ndarray, left: list[Panel], right: list[Panel], title: str, note: str):
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
 
     columns = [col for col in (left, right) if col]
     rows = max(len(col) for col in columns)
-    fig = plt.figure(figsize=(6.4 * len(columns), 1.9 * rows + 1.0), layout="constrained")
+    fig = Figure(figsize=(6.4 * len(columns), 1.9 * rows + 1.0), layout="constrained")
+    FigureCanvasAgg(fig)
     fig.suptitle(title + (f"\n({note})" if note else ""))
     grids = fig.add_gridspec(1, len(columns))
     first = None

@@ -28,7 +28,7 @@ from runner import fmu_cache
 from runner.fmu_cache import FMUFileError, check_archive, extract, unsafe_entry
 from runner.fmu_info import check_platform, fmu_info_text
 from tests.blockharness import prepare, simulate
-from tests.fmu_fixtures import REPO, rewrite_fmu, thirdparty_fmus  # noqa: F401  (fixture)
+from tests.fmu_fixtures import REPO, events_fmu, rewrite_fmu, thirdparty_fmus  # noqa: F401  (fixtures)
 
 
 @pytest.fixture(autouse=True)
@@ -177,7 +177,7 @@ BAD_MESSAGES = {
     "notzip": "FMU 'notzip.fmu' is not a zip archive (an FMU is a zip file)",
     "nomd": "FMU 'nomd.fmu' has no modelDescription.xml at the top level of the archive",
     "nobinaries": "FMU 'nobinaries.fmu' has no binary for linux64 (it has: none; C sources, not compiled)",
-    "win64only": "FMU 'win64only.fmu' has no binary for linux64 (it has: win64)",
+    "win64only": "FMU 'win64only.fmu' has no binary for linux64 (it has: win64; C sources, not compiled)",
     "dotdot": "FMU 'dotdot.fmu' has an unsafe entry '../evil.txt' that leads outside the FMU folder ('..'); "
               "refusing to extract it",
     "missing": "FMU file '{path}' does not exist",
@@ -216,7 +216,7 @@ def test_interface_the_fmu_lacks(fmus):
 
 @pytest.mark.parametrize("start, message", [
     ({"sping.c": 1.0}, "unknown variable 'sping.c' in start_values of FMU 'Mass_Damper.fmu' "
-                       "(did you mean 'spring.c'?)"),
+                       "(did you mean 'spring.c', 'spring.f', 'spring.s_rel'?)"),
     ({"nothing_like_it": 1.0}, "unknown variable 'nothing_like_it' in start_values of FMU 'Mass_Damper.fmu' "
                                "(`runner fmu info FMU` lists its variables)"),
     ({"spring.flange_b.s": 1.0}, "start value for 'spring.flange_b.s': the FMU computes it "
@@ -418,6 +418,42 @@ def test_model_exchange_handles_state_events(fmus, monkeypatch):
     assert np.all(y == 0)
 
 
+def events_block(events_fmu, **params):
+    return FMU("ev", {"path": str(events_fmu), **params}, 0.1)
+
+
+@pytest.mark.parametrize("substeps", [1, 2, 3])
+def test_model_exchange_time_event_and_discrete_inputs(events_fmu, substeps):
+    # Events.fmu: x' = u, x jumps to 0 at the time event t = 0.35 (inside a sample),
+    # y = x + k with the Integer input k, which may change only in event mode
+    blk = events_block(events_fmu, substeps=substeps)
+    assert blk.feedthrough == {("k", "y")}
+    y, n = run_block(blk, lambda k, t: [1.0, 2.0 if k >= 3 else 0.0, 0.0], 8)
+    t = np.arange(8) * 0.1
+    x = np.where(t < 0.35, t, t - 0.35)  # a substep ends exactly at the event
+    np.testing.assert_allclose(y[:, 0, 0], x + np.where(t >= 0.3 - 1e-9, 2.0, 0.0), rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(n[:, 0, 0], (t > 0.35).astype(float))
+
+
+def test_model_exchange_termination_request(events_fmu):
+    blk = events_block(events_fmu)
+    prepare(blk, {}, 1)
+    with pytest.raises(StepError, match="^" + re.escape(
+            "FMU 'Events.fmu' at t=0.5 s: FMU asked to terminate the simulation at an event") + "$"):
+        simulate(blk, lambda k, t: [1.0, 0.0, 1.0 if k >= 5 else 0.0], 8)
+    blk.finalize()
+
+
+def test_fmi2_log_messages_with_arguments_are_in_the_error(events_fmu):
+    blk = events_block(events_fmu)
+    prepare(blk, {}, 1)
+    with pytest.raises(StepError, match="^" + re.escape(
+            "FMU 'Events.fmu' at t=0.2 s: fmi2GetDerivatives returned error; FMU log: "
+            "input u = 1e+07 is too large (limit 1e+06)") + "$"):
+        simulate(blk, lambda k, t: [1e7 if k >= 2 else 1.0, 0.0, 0.0], 8)
+    blk.finalize()
+
+
 # -- step size, batch, divergence, reset ------------------------------------------------------
 
 def fixed_step_variant(fmus, tmp_path):
@@ -470,10 +506,22 @@ def test_divergence_stops_the_run_with_one_line(fmus):
     assert blk._fmu is None
 
 
-def test_non_finite_is_divergence_whatever_the_limit(fmus):
+def test_non_finite_output_stops_the_run_whatever_the_limit(fmus):
+    # FMU3Model's output after initialization is 3 + increment * input
+    blk = make(fmus, "FMU3Model.fmu", Ts=0.1, divergence_limit=float("inf"),
+               start_values={"input": 1e308, "increment": 10.0})
+    with pytest.raises(StepError, match="^" + re.escape(
+            "FMU 'FMU3Model.fmu' at t=0 s: output 'output' = inf is not finite: its internal solver diverged "
+            "at a step of Ts/substeps = 0.1 s (raise 'substeps' or lower Ts)") + "$"):
+        prepare(blk, {}, 1)
+    assert blk._fmu is None  # a failed initialization frees the instance itself
+
+
+def test_fmu_error_status_stops_the_run(fmus):
+    # with no limit, OpenModelica's own check stops the diverging Euler integration
     blk = make(fmus, "Mass_Damper.fmu", divergence_limit=float("inf"))
     prepare(blk, {}, 1)
-    with pytest.raises(StepError, match=r"output 'y' = (-?inf|nan) is not finite"):
+    with pytest.raises(StepError, match=r"^FMU 'Mass_Damper.fmu' at t=[0-9.]+ s: fmi2\w+ returned error$"):
         simulate(blk, lambda k, t: [0.0], 100000)
     blk.finalize()
 
@@ -565,7 +613,7 @@ def test_fmu_info_text(fmus):
 
 def test_fmu_info_says_when_it_cannot_run(fmus, tmp_path):
     path = bad_fmus(fmus, tmp_path)["win64only"]
-    assert "runs here     no: FMU 'win64only.fmu' has no binary for linux64 (it has: win64)" \
+    assert "runs here     no: FMU 'win64only.fmu' has no binary for linux64 (it has: win64; C sources, not compiled)" \
         in fmu_info_text(path).splitlines()
 
 

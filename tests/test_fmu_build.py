@@ -13,7 +13,6 @@ with a logged reason; the CLI and the build hint.
 from __future__ import annotations
 
 import argparse
-import ctypes
 import math
 import shutil
 import zipfile
@@ -143,7 +142,11 @@ def test_variables_mirror_the_native_block(built, model):
 
 
 class Slave:
-    """One instance of a built FMU, driven through fmpy's low-level FMU2Slave/FMU3Slave API."""
+    """One instance of a built FMU, driven through fmpy's low-level FMU2Slave/FMU3Slave API.
+
+    ``Slave(fmu)`` is instantiated (FMI 2.0: experiment set up); ``Slave(fmu, start)`` sets the start
+    values and initializes, ready to step. The FMU's log messages collect in ``messages``.
+    """
 
     def __init__(self, fmu: Built, start: dict | None = None, guid: str | None = None):
         self.fmu = fmu
@@ -171,15 +174,19 @@ class Slave:
             self.slave = FMU2Slave(**kwargs)
             self.slave.instantiate(callbacks=callbacks)
             self.slave.setupExperiment(startTime=0.0)
-        for name, value in (start or {}).items():
+        self._out = [fmu.vr[n] for n in fmu.outputs]
+        self._in = [fmu.vr[n] for n in fmu.inputs]
+        if start is not None:
+            self.initialize(start)
+
+    def initialize(self, start: dict) -> None:
+        for name, value in start.items():
             self.set(name, value)
         if self.fmi3:
             self.slave.enterInitializationMode(startTime=0.0)
         else:
             self.slave.enterInitializationMode()
         self.slave.exitInitializationMode()
-        self._out = [fmu.vr[n] for n in fmu.outputs]
-        self._in = [fmu.vr[n] for n in fmu.inputs]
 
     def set(self, name: str, value) -> None:
         vr, kind = [self.fmu.vr[name]], self.fmu.types[name]
@@ -344,7 +351,11 @@ def design_study_rhs(model: str):
 
 @pytest.mark.parametrize("model", list(MODELS))
 def test_fmu_integrates_the_design_study_equations(built, model):
-    """RK4 at Ts = 0.01 against DOP853 at 1e-12, one held input per step: agreement to RK4's error."""
+    """RK4 at Ts = 0.01 against DOP853 at 1e-12, one held input per step.
+
+    They agree to RK4's truncation error: ~1e-11 on the linear plants, up to ~3e-6 relative where
+    the arm spins up and the pendulum falls over; a wrong term in an equation is an O(1) difference.
+    """
     from scipy.integrate import solve_ivp
 
     n = 200
@@ -360,7 +371,7 @@ def test_fmu_integrates_the_design_study_equations(built, model):
         fmu = slave.run(lambda k: _u(model, k), n)
     finally:
         slave.close()
-    np.testing.assert_allclose(fmu, reference, rtol=1e-7, atol=1e-8)
+    np.testing.assert_allclose(fmu, reference, rtol=1e-5, atol=1e-5)
 
 
 # -- in a tool that is not this project ---------------------------------------------------------
@@ -401,21 +412,16 @@ def test_fmu_state_and_reset_replay_exactly(built, version):
         first = slave.run(lambda k: _u("Pendulum", k), 100)
         state = s.getFMUState() if slave.fmi3 else s.getFMUstate()
         serialized = s.serializeFMUState(state) if slave.fmi3 else s.serializeFMUstate(state)
-        later = [slave.run(lambda k: _u("Pendulum", 100 + k), 50) for _ in range(1)][0]
+        later = slave.run(lambda k: _u("Pendulum", 100 + k), 50)
         (s.setFMUState if slave.fmi3 else s.setFMUstate)(state)
         again = slave.run(lambda k: _u("Pendulum", 100 + k), 50)
         restored = s.deserializeFMUState(serialized) if slave.fmi3 else s.deSerializeFMUstate(serialized)
         (s.setFMUState if slave.fmi3 else s.setFMUstate)(restored)
         from_bytes = slave.run(lambda k: _u("Pendulum", 100 + k), 50)
         s.reset()
-        for name, value in start_of("Pendulum", X0["Pendulum"]).items():
-            slave.set(name, value)
-        if slave.fmi3:
-            s.enterInitializationMode(startTime=0.0)
-        else:
+        if not slave.fmi3:
             s.setupExperiment(startTime=0.0)
-            s.enterInitializationMode()
-        s.exitInitializationMode()
+        slave.initialize(start_of("Pendulum", X0["Pendulum"]))
         replay = slave.run(lambda k: _u("Pendulum", k), 100)
     finally:
         slave.close()
@@ -440,45 +446,31 @@ REFUSALS = [
 @pytest.mark.parametrize(("name", "when", "value", "reason"), REFUSALS)
 def test_forbidden_sets_fail_with_a_logged_reason(built, version, name, when, value, reason):
     fmu = built["Satellite", version]
-    if when == "step":
-        slave = Slave(fmu)
+    slave = Slave(fmu, {} if when == "step" else None)
+    try:
         with pytest.raises(FMICallException):
             slave.set(name, value)
-    else:
-        slave = Slave.__new__(Slave)
-        slave.fmu, slave.fmi3, slave.messages = fmu, version == "3.0", []
-        with pytest.raises(FMICallException):
-            Slave(fmu, {name: value})
-        slave = None
+    finally:
+        slave.slave.freeInstance()
     function = {"Real": "fmi2SetReal", "Integer": "fmi2SetInteger", "Float64": "fmi3SetFloat64",
                 "Int32": "fmi3SetInt32"}[fmu.types[name]]
-    if slave is not None:
-        assert slave.messages == [f"{function}: {reason}"]
-        slave.close()
+    assert slave.messages == [f"{function}: {reason}"]
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_refused_start_value_is_logged(built, version):
-    fmu = built["Satellite", version]
-    messages = []
-    slave = Slave.__new__(Slave)
-    slave.fmu = fmu
-    original = Slave.set
-
-    def recording_set(self, name, value):
-        try:
-            original(self, name, value)
-        finally:
-            messages.extend(self.messages)
-
+def test_calls_out_of_order_fail_with_a_logged_reason(built, version):
+    slave = Slave(built["Arm", version])
+    fmi = "fmi3" if version == "3.0" else "fmi2"
     try:
-        Slave.set = recording_set
         with pytest.raises(FMICallException):
-            Slave(fmu, {"Js": -1.0})
+            slave.outputs()
+        with pytest.raises(FMICallException):
+            slave.slave.doStep(0.0, TS)
     finally:
-        Slave.set = original
-    function = "fmi3SetFloat64" if version == "3.0" else "fmi2SetReal"
-    assert messages == [f"{function}: parameter 'Js' must be positive, got -1"]
+        slave.slave.freeInstance()
+    getter = "fmi3GetFloat64" if version == "3.0" else "fmi2GetReal"
+    assert slave.messages == [f"{getter}: may not be called in the instantiated state",
+                              f"{fmi}DoStep: may not be called in the instantiated state"]
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -501,16 +493,15 @@ def test_tunable_parameter_changes_mid_run_like_native(built, version):
 
 @pytest.mark.parametrize("version", VERSIONS)
 def test_non_finite_state_is_an_error_with_the_time(built, version):
-    slave = Slave(built["MassSpringDamper", version])
-    slave.set("F", 1e308)
-    with pytest.raises(FMICallException):
-        for k in range(3):
-            slave.slave.doStep(k * TS, TS)
+    slave = Slave(built["MassSpringDamper", version], {"m": 1e-300, "F": 1e300})  # F/m overflows
+    try:
+        with pytest.raises(FMICallException):
+            slave.slave.doStep(0.0, TS)
+    finally:
+        slave.slave.terminate()
+        slave.slave.freeInstance()
     function = "fmi3DoStep" if version == "3.0" else "fmi2DoStep"
-    assert len(slave.messages) == 1
-    assert slave.messages[0].startswith(f"{function}: the state of MassSpringDamper is not finite at t = 0.0")
-    slave.slave.terminate()
-    slave.slave.freeInstance()
+    assert slave.messages == [f"{function}: the state of MassSpringDamper is not finite at t = 0.01"]
 
 
 @pytest.mark.parametrize("version", VERSIONS)
@@ -520,13 +511,14 @@ def test_wrong_guid_is_refused(built, version):
 
 
 @pytest.mark.parametrize("version", VERSIONS)
-def test_values_before_initialization_are_refused_but_outputs_follow_the_start_values(built, version):
-    fmu = built["Arm", version]
-    slave = Slave(fmu, {"theta0": 0.3})
+def test_outputs_start_at_the_initial_state_parameters_and_time_advances(built, version):
+    slave = Slave(built["Arm", version], {"theta0": 0.3})
+    get = slave.slave.getFloat64 if slave.fmi3 else slave.slave.getReal
     try:
         assert slave.outputs().tolist() == [0.3, 0.0]
-        get = slave.slave.getFloat64 if slave.fmi3 else slave.slave.getReal
-        assert get([0]) == [0.0]  # time
+        assert get([0]) == [0.0]  # value reference 0 is time
+        slave.slave.doStep(0.0, 0.25)
+        assert get([0]) == [0.25]
     finally:
         slave.close()
 
@@ -583,14 +575,14 @@ def test_cli_compiler_failure_is_exit_1_with_the_compilers_error(tmp_path, capsy
     monkeypatch.setenv("CC", f"{gcc} -include /nonexistent/forced.h")
     code, out, err = _cli(["build", "--out", str(tmp_path), "Arm"], capsys)
     assert code == 1 and out == ""
-    assert err.startswith("error: compiling ")
-    assert "/nonexistent/forced.h" in err.splitlines()[-1] or "forced.h" in err
+    assert err.splitlines()[0] == "error: compiling describe.c failed (exit code 1):"
+    assert "/nonexistent/forced.h: No such file or directory" in err
     assert list(tmp_path.iterdir()) == []
 
 
 def test_no_compiler_is_a_build_error(monkeypatch, tmp_path):
     monkeypatch.setenv("CC", str(tmp_path / "no-such-cc"))
-    with pytest.raises(fmu_build.BuildError, match=r"^compiling .* failed: cannot run .*no-such-cc"):
+    with pytest.raises(fmu_build.BuildError, match=r"^compiling describe.c failed: cannot run .*no-such-cc: "):
         build_fmus(tmp_path, ["Arm"], ["2.0"])
 
 
@@ -625,7 +617,3 @@ def test_project_fmu_hint_default_folder_is_the_projects_fmus():
     assert fmu_build.PROJECT_FMUS == Path(__file__).resolve().parents[1] / "fmus"
     assert (fmu_build.PROJECT_FMUS / "src" / "plant.h").is_file()
 
-
-def test_ctypes_guard():
-    # the FMU's value references are unsigned ints, as fmpy passes them
-    assert ctypes.sizeof(ctypes.c_uint) == 4

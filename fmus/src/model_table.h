@@ -73,18 +73,16 @@ static void derivative(const double *v, const double *x, double *dx);
 #endif
 
 const ModelInfo MODEL = {
-    MODEL_NAME,
-    MODEL_GUID,
-    MODEL_DESCRIPTION,
-    N_VARIABLES,
-    N_STATES,
-    P_substeps,
-    P_substeps + 1,
-    P_substeps + 1 + N_STATES,
-    N_VARIABLES - P_substeps - 1 - 2 * N_STATES,
-    N_VARIABLES - N_STATES,
-    VARIABLES_,
-    derivative,
+    .name = MODEL_NAME,
+    .guid = MODEL_GUID,
+    .description = MODEL_DESCRIPTION,
+    .n_variables = N_VARIABLES,
+    .n_states = N_STATES,
+    .substeps = P_substeps,
+    .first_initial_state = P_substeps + 1,
+    .first_output = N_VARIABLES - N_STATES,
+    .variables = VARIABLES_,
+    .derivative = derivative,
 };
 
 #endif

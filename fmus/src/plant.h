@@ -45,8 +45,6 @@ typedef struct {
     int n_states;
     int substeps;            /* table index of "substeps" */
     int first_initial_state; /* table index of "<state 0>0" */
-    int first_input;
-    int n_inputs;
     int first_output; /* table index of state 0 */
     const VariableInfo *variables;
     DerivativeFunction derivative;

@@ -1,0 +1,309 @@
+"""State observers as the book implements them: the Luenberger observer (chapter 13) and
+the disturbance observer (chapter 14), both around an equilibrium ``(x_e, u_e)``.
+
+Both blocks take the plant's input ``u`` and measured output ``y`` and run the book's
+observer code once per sample period ``Ts``. In the book's controllers the observer
+step at sample ``k`` uses the control of the previous sample (the persistent
+``tau``/``F``, "delayed input (for observer)") and the measurement of this sample, and
+the new control is then computed from the new estimate::
+
+    xhat[k] = Phi(xhat[k-1], u[k-1], y[k])       # N Euler substeps of Ts/N
+    u[k]    = controller(r[k], xhat[k], ...)
+
+So the estimate depends on ``y`` within the step but not on ``u``: the block keeps
+``u`` from the last step itself, and a loop ``controller.u -> observer.u`` is not
+algebraic. ``u[-1]`` is the parameter ``u0`` (0, the book's initial ``tau = 0``).
+
+Discretization (parameter ``method``; ``substeps`` = N, default the book's 10, with
+``h = Ts/N`` and ``u[k-1]``, ``y[k]`` held over the whole period):
+
+``euler`` (default, the book's loop ``for i=1:N, xhat = xhat + Ts/N*(...)``)
+    N forward-Euler substeps of the observer equation, in the order of the listing.
+``rk4``
+    N classical Runge-Kutta substeps of the same equation.
+
+The N substeps are linear in ``(xhat, u, y)``, so they are composed once, when the
+block is built, into one affine map; a step costs two matrix products and equals
+the substep loop up to rounding.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param, as_batch, rk4
+from blocks.feedback import check_input_widths, elements
+
+__all__ = ["Observer", "DisturbanceObserver"]
+
+_METHODS = ("euler", "rk4")
+
+
+def _shape(M: np.ndarray) -> str:
+    return "x".join(map(str, M.shape))
+
+
+class _LinearObserver(DiscreteBlock):
+    """Shared checks, state and stepping of the two observers.
+
+    Subclasses define the state dimension, the right-hand side and the book's
+    Euler substep on the internal state ``z`` (deviations from equilibrium),
+    both on rows ``z`` of shape ``(rows, nz)`` and ``w = [u - u_e, y - C x_e]``.
+    """
+
+    parameters = {
+        "A": Param(REQUIRED, "", "system matrix of the linear(ized) model (n x n)", kind="matrix"),
+        "B": Param(REQUIRED, "", "input matrix (n x m)", kind="matrix"),
+        "C": Param(REQUIRED, "", "measured-output matrix (p x n)", kind="matrix"),
+        "L": Param(REQUIRED, "", "observer gain (n x p)", kind="matrix"),
+        "x_e": Param(0.0, "", "equilibrium state (units of the state)", kind="vector"),
+        "u_e": Param(0.0, "", "equilibrium input (unit of u)", kind="vector"),
+        "x0": Param(None, "", "estimate before the first sample, xhat[-1] (default x_e)", kind="vector"),
+        "u0": Param(0.0, "", "input before the first sample, u[-1] (the book's 0)", kind="vector"),
+        "substeps": Param(10, "", "integration substeps per sample period (the book's N = 10)", kind="int"),
+        "method": Param("euler", "", "substep rule: euler (the book) or rk4", kind="str", choices=_METHODS),
+    }
+
+    def setup(self) -> None:
+        p = self.p
+        A, B, C, L = (p[k] for k in ("A", "B", "C", "L"))
+        for name, M in (("A", A), ("B", B), ("C", C), ("L", L)):
+            if not np.all(np.isfinite(M)):
+                raise BlockError(f"parameter '{name}' must be finite", param=name)
+        n = A.shape[0]
+        if A.shape[0] != A.shape[1] or A.size == 0:
+            raise BlockError(f"parameter 'A' must be a nonempty square matrix, got {_shape(A)}", param="A")
+        if B.shape[0] != n:
+            hint = " (write a column as [[b1], [b2], ...])" if B.shape == (1, n) else ""
+            raise BlockError(f"parameter 'B' must have {n} rows (A is {n}x{n}), got {B.shape[0]}{hint}",
+                             param="B")
+        if C.shape[1] != n:
+            raise BlockError(f"parameter 'C' must have {n} columns (A is {n}x{n}), got {C.shape[1]}", param="C")
+        m, q = B.shape[1], C.shape[0]
+        if L.shape != (n, q):
+            hint = " (write a column as [[l1], [l2], ...])" if L.shape == (q, n) else ""
+            raise BlockError(f"parameter 'L' must be {n}x{q} (rows of A x rows of C), got {_shape(L)}{hint}",
+                             param="L")
+        if p["substeps"] < 1:
+            raise BlockError(f"parameter 'substeps' must be at least 1, got {p['substeps']}", param="substeps")
+        self.A, self.B, self.C, self.L = A, B, C, L
+        self.n, self.m, self.q = n, m, q
+        self.x_e = elements("x_e", p["x_e"], n, f"A is {n}x{n}")
+        self.u_e = elements("u_e", p["u_e"], m, f"B has {m} columns")
+        self.y_e = self.x_e @ C.T
+        x0 = self.x_e if p["x0"] is None else elements("x0", p["x0"], n, f"A is {n}x{n}")
+        self.z0 = np.concatenate([x0 - self.x_e, self._extra_initial_state()])
+        self.u0 = elements("u0", p["u0"], m, f"B has {m} columns")
+        self._phi_T, self._gamma_T = self._step_map()
+
+        self.declare_input("u", m, "", "plant input (used from the previous sample)")
+        self.declare_input("y", q, "", "measured output")
+        self._declare_outputs()
+
+    def _extra_initial_state(self) -> np.ndarray:
+        """Check the subclass's own parameters; initial value of the states after ``x~hat``."""
+        return np.zeros(0)
+
+    def _declare_outputs(self) -> None:
+        self.declare_output("xhat", self.n, "", "state estimate")
+        self.declare_feedthrough("y", "xhat")
+
+    def _step_map(self) -> tuple[np.ndarray, np.ndarray]:
+        """``(Phi^T, Gamma^T)`` with ``z[k] = z[k-1] Phi^T + w Gamma^T`` for rows, from the substeps."""
+        nz, nw = self.z0.size, self.m + self.q
+        phi_T = self._propagate(np.eye(nz), np.zeros((nz, nw)))
+        gamma_T = self._propagate(np.zeros((nw, nz)), np.eye(nw))
+        return phi_T, gamma_T
+
+    def _propagate(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        """One sample period: ``substeps`` substeps of ``method`` with ``w`` held."""
+        N = self.p["substeps"]
+        h = self.Ts / N
+        if self.p["method"] == "rk4":
+            return rk4(lambda t, z, w: self._rhs(z, w[0]), 0.0, z, [w], h, N)
+        for _ in range(N):
+            z = self._euler_substep(z, w, h)
+        return z
+
+    def _split(self, w: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        return w[:, :self.m], w[:, self.m:]
+
+    def infer_widths(self, in_widths: dict[str, int | None]) -> dict[str, int | None]:
+        check_input_widths(self, in_widths, {"u": f"B has {self.m} columns", "y": f"C has {self.q} rows"})
+        return {port.name: port.width for port in self.output_ports}
+
+    def initialize(self, batch: int, rng: np.random.Generator) -> None:
+        self._z = as_batch(self.z0, batch, self.z0.size)
+        self._u_prev = as_batch(self.u0, batch, self.m)
+
+    def output(self, t: float, u: list[np.ndarray]) -> tuple:
+        w = np.concatenate([self._u_prev - self.u_e, u[1] - self.y_e], axis=1)
+        self._z_new = self._z @ self._phi_T + w @ self._gamma_T
+        return self._outputs(self._z_new)
+
+    def _outputs(self, z: np.ndarray) -> tuple:
+        return (self.x_e + z[:, :self.n],)
+
+    def update(self, t: float, u: list[np.ndarray]) -> None:
+        self._z = self._z_new
+        self._u_prev = u[0].copy()
+
+
+class Observer(_LinearObserver):
+    r"""Luenberger observer around an equilibrium, integrated as the book's chapter 13.
+
+    With the deviations ``x~ = x - x_e``, ``u~ = u - u_e`` and
+    ``y~ = y - C x_e`` (the measured output at the equilibrium is ``C x_e``),
+    the observer of the linearized model ``x~' = A x~ + B u~``, ``y~ = C x~``
+    (eq. 13.3) is::
+
+        x~hat' = A x~hat + B u~ + L (y~ - C x~hat)
+        xhat   = x_e + x~hat                          (the output)
+
+    which, written in ``xhat``, is the book's chapter-14 line
+    ``xhat' = A (xhat - x_e) + B (u - u_e) + L (y - C xhat)``. The estimation
+    error obeys ``e' = (A - L C) e``; ``L = place(A', C', poles)'``.
+
+    One sample ``k`` (the book's order; module docstring): ``output`` advances
+    the estimate from ``xhat[k-1]`` over one period with ``u[k-1]`` and
+    ``y[k]`` held (``substeps`` substeps of ``method``) and returns
+    ``xhat[k]``; ``update`` keeps ``xhat[k]`` and ``u[k]`` for the next
+    sample. Feedthrough: ``y -> xhat`` only. ``xhat[-1] = x0``,
+    ``u[-1] = u0``.
+
+    State-dependent equilibrium inputs (the arm's ``tau_e = m g l/2 cos(thetahat)``
+    in the book's chapter 13) belong outside: feed ``u = tau - tau_e(xhat)``
+    (a Function and a Sum) with ``u_e = 0``; the block stores it for the next
+    sample as the book's code evaluates ``tau_e`` at the previous estimate.
+
+    Ports
+    -----
+    u : input, width m = columns of B, unit of u
+        Plant input (the saturated control); used at the next sample.
+    y : input, width p = rows of C, units of the outputs
+        Measured output.
+    xhat : output, width n, units of the state
+        State estimate ``xhat[k]``.
+
+    Parameters
+    ----------
+    A : matrix
+        n x n system matrix of the linearized model.
+    B : matrix
+        n x m input matrix.
+    C : matrix
+        p x n measured-output matrix.
+    L : matrix
+        n x p observer gain.
+    x_e : vector
+        Equilibrium state (n elements or a scalar); default 0.
+    u_e : vector
+        Equilibrium input (m elements or a scalar); default 0.
+    x0 : vector
+        Estimate before the first sample, ``xhat[-1]`` (default ``x_e``; the
+        book starts at 0).
+    u0 : vector
+        Input before the first sample, ``u[-1]`` (default 0, the book's).
+    substeps : int
+        Substeps per sample period (the book's N = 10).
+    method : str
+        ``euler`` (the book's loop) or ``rk4``.
+    """
+
+    def _rhs(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        v, y = self._split(w)
+        return z @ self.A.T + v @ self.B.T + (y - z @ self.C.T) @ self.L.T
+
+    def _euler_substep(self, z: np.ndarray, w: np.ndarray, h: float) -> np.ndarray:
+        return z + h * self._rhs(z, w)
+
+
+class DisturbanceObserver(_LinearObserver):
+    r"""Observer of the state and a constant input disturbance, as the book's chapter 14.
+
+    The model with an input disturbance ``d`` (``x~' = A x~ + B (u~ + d)``,
+    ``d' = 0``) augmented to ``z = [x~; d]``::
+
+        A2 = [[A, B], [0, 0]],  B2 = [B; 0],  C2 = [C, 0],  L2 = [L; Ld]
+        z'  = A2 z + B2 u~ + L2 (y~ - C2 z)
+
+    i.e. ``x~hat' = A x~hat + B (u~ + dhat) + L (y~ - C x~hat)``,
+    ``dhat' = Ld (y~ - C x~hat)`` (deviations as in :class:`Observer`;
+    ``L2 = place(A2', C2', poles)'``, ``L = L2[:n]``, ``Ld = L2[n:]``). The
+    error of ``[xhat; dhat]`` obeys ``(A2 - L2 C2)``, so a constant input
+    disturbance is estimated with zero steady error and the controller
+    cancels it by subtracting ``dhat`` (``StateFeedback`` with
+    ``disturbance_input: true``, the book's ``... - dhat``).
+
+    Same sample order, feedthrough (``y`` only) and initial values as
+    :class:`Observer`; ``dhat[-1] = d0``. The ``euler`` substep is the book's
+    listing line by line: first ``xhat`` with the old ``dhat``, then
+    ``dhat += Ts/N Ld (y - C xhat)`` with the ``xhat`` just updated. ``rk4``
+    integrates the augmented equation above.
+
+    Ports
+    -----
+    u : input, width m = columns of B, unit of u
+        Plant input (the saturated control, without the disturbance); used at
+        the next sample.
+    y : input, width p = rows of C, units of the outputs
+        Measured output.
+    xhat : output, width n, units of the state
+        State estimate.
+    dhat : output, width m, unit of u
+        Estimate of the input disturbance ``d``.
+
+    Parameters
+    ----------
+    A, B, C : matrix
+        Linearized model (n x n, n x m, p x n).
+    L : matrix
+        n x p state-estimate gain (the book's ``P.L``).
+    Ld : matrix
+        m x p disturbance-estimate gain (the book's ``P.Ld``).
+    x_e, u_e, x0, u0, substeps, method
+        As :class:`Observer`.
+    d0 : vector
+        Disturbance estimate before the first sample (m elements or a
+        scalar; default 0, the book's).
+    """
+
+    parameters = {
+        **_LinearObserver.parameters,
+        "Ld": Param(REQUIRED, "", "disturbance-estimate gain (m x p)", kind="matrix"),
+        "d0": Param(0.0, "", "disturbance estimate before the first sample (unit of u)", kind="vector"),
+    }
+
+    def _extra_initial_state(self) -> np.ndarray:
+        Ld = self.p["Ld"]
+        if not np.all(np.isfinite(Ld)):
+            raise BlockError("parameter 'Ld' must be finite", param="Ld")
+        if Ld.shape != (self.m, self.q):
+            hint = " (write a column as [[l1], [l2], ...])" if Ld.shape == (self.q, self.m) else ""
+            raise BlockError(f"parameter 'Ld' must be {self.m}x{self.q} (columns of B x rows of C), "
+                             f"got {_shape(Ld)}{hint}", param="Ld")
+        self.Ld = Ld
+        return elements("d0", self.p["d0"], self.m, f"B has {self.m} columns")
+
+    def _declare_outputs(self) -> None:
+        self.declare_output("xhat", self.n, "", "state estimate")
+        self.declare_output("dhat", self.m, "", "input-disturbance estimate")
+        self.declare_feedthrough("y", "xhat")
+        self.declare_feedthrough("y", "dhat")
+
+    def _rhs(self, z: np.ndarray, w: np.ndarray) -> np.ndarray:
+        x, d = z[:, :self.n], z[:, self.n:]
+        v, y = self._split(w)
+        innovation = y - x @ self.C.T
+        return np.concatenate([x @ self.A.T + (v + d) @ self.B.T + innovation @ self.L.T,
+                               innovation @ self.Ld.T], axis=1)
+
+    def _euler_substep(self, z: np.ndarray, w: np.ndarray, h: float) -> np.ndarray:
+        x, d = z[:, :self.n], z[:, self.n:]
+        v, y = self._split(w)
+        x = x + h * (x @ self.A.T + (v + d) @ self.B.T + (y - x @ self.C.T) @ self.L.T)
+        d = d + h * ((y - x @ self.C.T) @ self.Ld.T)
+        return np.concatenate([x, d], axis=1)
+
+    def _outputs(self, z: np.ndarray) -> tuple:
+        return (self.x_e + z[:, :self.n], z[:, self.n:])
