@@ -35,7 +35,7 @@ import numpy as np
 REQUIRED = object()
 """Marks a parameter without a default: the diagram must give it."""
 
-KINDS = ("scalar", "int", "vector", "matrix", "array", "str", "bool", "path", "any")
+KINDS = ("scalar", "int", "vector", "matrix", "array", "str", "bool", "path", "mapping", "any")
 
 
 class BlockError(ValueError):
@@ -74,7 +74,9 @@ class Param:
         One of ``scalar`` (a real number), ``int``, ``vector`` (1-D, a scalar
         is promoted), ``matrix`` (2-D, scalars and vectors promoted to a row),
         ``array`` (any real array), ``str``, ``bool``, ``path`` (a file path,
-        which the loader resolves relative to the diagram file), ``any``.
+        which the loader resolves relative to the diagram file), ``mapping``
+        (an object of named values; the loader evaluates string values as
+        expressions over the diagram parameters), ``any``.
     choices : tuple
         Allowed values for a ``str`` parameter.
     """
@@ -98,6 +100,11 @@ def coerce_param(name: str, spec: Param, value: Any) -> Any:
     k = spec.kind
     if k == "any":
         return value
+    if k == "mapping":
+        if not isinstance(value, dict):
+            raise BlockError(f"parameter '{name}' must be an object {{name: value}}, got {_describe(value)}",
+                             param=name)
+        return dict(value)
     if k == "path":
         if not isinstance(value, str):
             raise BlockError(f"parameter '{name}' must be a file path, got {_describe(value)}", param=name)

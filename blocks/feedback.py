@@ -96,7 +96,8 @@ class StateFeedback(DiscreteBlock):
     Ports
     -----
     r : input, width m_r, unit of y
-        Reference (m_r = columns of ``ki``, or of ``kr`` without integrator).
+        Reference (m_r = columns of ``ki``, or of ``kr`` without integrator;
+        a regulator with the default ``kr = 0`` still has it, of width m).
     x : input, width n = columns of K, units of the state
         State or state estimate.
     y : input, width m_r, unit of y (only with ``integrator: true``)

@@ -55,18 +55,23 @@ steps per sample with the inputs held (like the native plants), calling
 ``completedIntegratorStep`` after every step. A substep is shortened to end
 exactly at a time event; state events (an event indicator changing sign) are
 detected at substep ends and handled there, i.e. located to within
-``Ts/substeps``; discrete inputs that change at a sample hit are an event at
-that hit. Outputs are computed from the state and the inputs at ``t``: an
-output has feedthrough from the inputs the model structure says it depends
-on (all inputs if it says nothing).
+``Ts/substeps``; discrete inputs (Integer, Boolean, discrete Real) that
+change at a sample hit are an event at that hit, since FMI 2.0 lets them
+change only in event mode. The inputs are set once per sample and keep their
+values through the RK4 stages. Outputs are computed from the state and the
+inputs at ``t``: an output has feedthrough from the inputs the model structure
+says it depends on (all inputs if it says nothing); without feedthrough the
+inputs are set in ``update()``, as the engine may ask for the outputs before
+this sample's inputs exist.
 
 Failures
 --------
 A call returning Discard, Error or Fatal, an FMU that asks to terminate or
 returns early, a non-finite output or state, or an output beyond
 ``divergence_limit`` stops the run with :class:`blocks.base.StepError`: one
-line naming the FMU file, the time and the FMU's own last log messages. The
-instance is terminated and freed in :meth:`FMU.finalize` (and at once when
+line naming the FMU file, the time and the FMU's own last log messages
+(warnings and worse, from the FMI logger callback; OpenModelica prints its
+asserts to stdout instead, where they still show). The instance is terminated and freed in :meth:`FMU.finalize` (and at once when
 initialization fails). A batch larger than 1 is refused: an FMU instance holds
 one state; run sweeps sequentially and call :meth:`FMU.reset` between runs to
 reuse the instance.
@@ -254,10 +259,13 @@ class FMU(DiscreteBlock):
         The ``.fmu`` file, relative to the diagram file.
     instance_name : str
         Name of the FMU instance (in the FMU's log); default the block id.
-    start_values : any
-        ``{"variable": value}`` set before initialization: parameters, inputs
+    start_values : mapping
+        ``{"variable": value}`` set before initialization (a string whose
+        names are all diagram parameters is evaluated as an expression): parameters, inputs
         and variables with ``initial="exact"``/``"approx"``. Numbers (an
-        Enumeration also takes an item name, a String a string).
+        Enumeration also takes an item name, a String a string; an array a
+        list). On an input port it is the value initialization uses, before
+        the first sample's input arrives.
     interface : str
         ``"auto"`` (co-simulation if the FMU has it, else model exchange),
         ``"cosimulation"`` or ``"model_exchange"``.
@@ -278,7 +286,7 @@ class FMU(DiscreteBlock):
     parameters = {
         "path": Param(unit="", description="the .fmu file, relative to the diagram", kind="path"),
         "instance_name": Param("", unit="", description="FMU instance name (default: the block id)", kind="str"),
-        "start_values": Param({}, unit="", description="start values {variable: value}", kind="any"),
+        "start_values": Param({}, unit="", description="start values {variable: value or expression}", kind="mapping"),
         "interface": Param("auto", unit="", description="FMI interface to use", kind="str",
                            choices=("auto", "cosimulation", "model_exchange")),
         "substeps": Param(1, unit="", description="doStep calls (CS) or RK4 steps (ME) per sample", kind="int"),
@@ -289,8 +297,7 @@ class FMU(DiscreteBlock):
 
     # -- setup: read the model description, declare ports ------------------------
     def setup(self) -> None:
-        from runner.fmu_cache import FMUFileError, read_description
-        from runner.fmu_info import check_platform
+        from blocks.fmu_archive import FMUFileError, check_platform, read_description
 
         self._path = Path(self.p["path"])
         self._label = self._path.name
@@ -432,7 +439,7 @@ class FMU(DiscreteBlock):
         if self._fmu is not None:
             self.reset()
             return
-        from runner.fmu_cache import FMUFileError, extract
+        from blocks.fmu_archive import FMUFileError, extract
 
         try:
             self._unzipdir = extract(self._path)

@@ -52,15 +52,18 @@ class Function(FunctionBlock):
         Output width; by default the common width of the inputs (elementwise
         expressions). Give it when the expression changes the width.
     params : dict
-        Extra named constants used by ``expr``: numbers, numeric lists, or
-        expression strings over the math namespace.
+        Named constants used by ``expr``: numbers, numeric lists, or
+        expression strings; in a diagram the loader evaluates the strings over
+        the diagram's parameters, so ``{"m": "m", "g": "g"}`` makes them
+        available to ``expr``.
     """
 
     parameters = {
         "expr": Param(REQUIRED, "", "expression for the output", kind="str"),
         "n_inputs": Param(1, "", "number of inputs", kind="int"),
         "width": Param(None, "", "output width (default: the inputs' width)", kind="int"),
-        "params": Param({}, "", "extra named constants used by expr", kind="any"),
+        "params": Param({}, "", "named constants used by expr (strings: expressions over diagram parameters)",
+                        kind="mapping"),
     }
 
     def setup(self) -> None:
@@ -94,12 +97,7 @@ class Function(FunctionBlock):
             raise BlockError(str(exc), param="expr") from None
 
     @staticmethod
-    def _constants(params, reserved: set[str]) -> dict:
-        if not isinstance(params, dict):
-            raise BlockError(
-                f"parameter 'params' must be an object of named constants, got {type(params).__name__}",
-                param="params",
-            )
+    def _constants(params: dict, reserved: set[str]) -> dict:
         out = {}
         for name, value in params.items():
             if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name) or name.startswith("__"):

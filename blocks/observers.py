@@ -1,30 +1,13 @@
 """State observers as the book implements them: the Luenberger observer (chapter 13) and
 the disturbance observer (chapter 14), both around an equilibrium ``(x_e, u_e)``.
 
-Both blocks take the plant's input ``u`` and measured output ``y`` and run the book's
-observer code once per sample period ``Ts``. In the book's controllers the observer
-step at sample ``k`` uses the control of the previous sample (the persistent
-``tau``/``F``, "delayed input (for observer)") and the measurement of this sample, and
-the new control is then computed from the new estimate::
-
-    xhat[k] = Phi(xhat[k-1], u[k-1], y[k])       # N Euler substeps of Ts/N
-    u[k]    = controller(r[k], xhat[k], ...)
-
-So the estimate depends on ``y`` within the step but not on ``u``: the block keeps
-``u`` from the last step itself, and a loop ``controller.u -> observer.u`` is not
-algebraic. ``u[-1]`` is the parameter ``u0`` (0, the book's initial ``tau = 0``).
-
-Discretization (parameter ``method``; ``substeps`` = N, default the book's 10, with
-``h = Ts/N`` and ``u[k-1]``, ``y[k]`` held over the whole period):
-
-``euler`` (default, the book's loop ``for i=1:N, xhat = xhat + Ts/N*(...)``)
-    N forward-Euler substeps of the observer equation, in the order of the listing.
-``rk4``
-    N classical Runge-Kutta substeps of the same equation.
-
-The N substeps are linear in ``(xhat, u, y)``, so they are composed once, when the
-block is built, into one affine map; a step costs two matrix products and equals
-the substep loop up to rounding.
+In the book's controllers the observer step at sample ``k`` uses the control of the
+previous sample (the persistent ``tau``/``F``, "delayed input (for observer)") and the
+measurement of this sample, and the new control is then computed from the new
+estimate. The blocks keep ``u`` from the last step themselves, so their estimate
+depends on ``y`` within the step but not on ``u``, and a loop ``controller.u ->
+observer.u`` is not algebraic. The discretization (the book's N Euler substeps per
+``Ts``, or RK4) is documented on :class:`Observer`.
 """
 
 from __future__ import annotations
@@ -164,17 +147,29 @@ class Observer(_LinearObserver):
     ``xhat' = A (xhat - x_e) + B (u - u_e) + L (y - C xhat)``. The estimation
     error obeys ``e' = (A - L C) e``; ``L = place(A', C', poles)'``.
 
-    One sample ``k`` (the book's order; module docstring): ``output`` advances
-    the estimate from ``xhat[k-1]`` over one period with ``u[k-1]`` and
-    ``y[k]`` held (``substeps`` substeps of ``method``) and returns
-    ``xhat[k]``; ``update`` keeps ``xhat[k]`` and ``u[k]`` for the next
-    sample. Feedthrough: ``y -> xhat`` only. ``xhat[-1] = x0``,
-    ``u[-1] = u0``.
+    One sample ``k``, in the order of the book's listing (``h = Ts/N``, N =
+    ``substeps``, ``u[k-1]`` and ``y[k]`` held over the period)::
+
+        output(k):  z = xhat[k-1] - x_e,  v = u[k-1] - u_e,  w = y[k] - C x_e
+                    repeat N times:  z = z + h (A z + B v + L (w - C z))    # euler
+                    xhat[k] = x_e + z                                      # returned
+        update(k):  keep xhat[k] and u[k] for sample k+1
+
+    ``method: euler`` (default) is the book's ``for i=1:N, xhat = xhat +
+    Ts/N*(...)``; ``method: rk4`` takes N classical Runge-Kutta substeps of
+    the same equation instead. The N substeps are linear in ``(z, v, w)``, so
+    they are composed once, when the block is built, into one affine map: a
+    sample costs two matrix products and equals the substep loop up to
+    rounding. Feedthrough: ``y -> xhat`` only. ``xhat[-1] = x0`` (default
+    ``x_e``; the book's 0), ``u[-1] = u0`` (default 0, the book's initial
+    ``tau = 0``; with ``u_e != 0`` that kicks the first estimate by
+    ``B (0 - u_e)`` over one period as in the book; ``u0 = u_e`` starts at rest).
 
     State-dependent equilibrium inputs (the arm's ``tau_e = m g l/2 cos(thetahat)``
     in the book's chapter 13) belong outside: feed ``u = tau - tau_e(xhat)``
     (a Function and a Sum) with ``u_e = 0``; the block stores it for the next
-    sample as the book's code evaluates ``tau_e`` at the previous estimate.
+    sample as the book's code evaluates ``tau_e`` at the previous estimate
+    (its initial ``tau = 0`` is then ``u0 = -tau_e(x0)``).
 
     Ports
     -----
@@ -203,7 +198,8 @@ class Observer(_LinearObserver):
         Estimate before the first sample, ``xhat[-1]`` (default ``x_e``; the
         book starts at 0).
     u0 : vector
-        Input before the first sample, ``u[-1]`` (default 0, the book's).
+        Input before the first sample, ``u[-1]`` (m elements or a scalar;
+        default 0, the book's).
     substeps : int
         Substeps per sample period (the book's N = 10).
     method : str

@@ -37,9 +37,9 @@ time.
 Speed: artists are built once; after one full draw the layout is frozen and each frame
 restores the static background and draws only the moving artists (blitting), then maps
 the canvas onto one palette for the GIF (see :class:`_BlittingPillowWriter`). The
-flagship's 300 frames take about 2 s besides reading the log. matplotlib is used through
-its Agg canvas directly (no pyplot, no global backend switch); this module is imported
-only by the ``animate`` command.
+flagship's 300 frames take a few seconds, most of it reading the log. matplotlib is used
+through its Agg canvas directly (no pyplot, no global backend switch); this module is
+imported only by the ``animate`` command.
 """
 
 from __future__ import annotations
@@ -57,8 +57,8 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image
 
-from runner.plot import (PLANT_TYPES, PlotError, _diagram_doc, check_output_path, find_plants,
-                         open_log, responses, signal)
+from runner.plot import (PLANT_TYPES, PlotError, check_output_path, diagram_doc, find_plants, open_log,
+                         plant_class, responses, signal)
 
 FPS = 20
 MAX_FRAMES = 300
@@ -191,8 +191,12 @@ class Scene:
         self.diagram = log.metadata.get("run", {}).get("diagram_name", Path(log_path).stem)
         self.title = ax_draw.set_title("", fontsize=10)
         self.update_drawing, drawn = drawing.draw(ax_draw, x, geometry, target)
+        if target is not None:
+            ax_draw.legend(fontsize=8, loc="upper right")
         self.update_plot, plotted = _live_plot(ax_plot, self.t, ref, out, name)
-        self.moving = [self.title, *drawn, *plotted]
+        # Legends move with nothing, but drawn last they stay above the moving artists.
+        legends = [ax.get_legend() for ax in (ax_draw, ax_plot) if ax.get_legend() is not None]
+        self.moving = [self.title, *drawn, *plotted, *legends]
         self.background = None
 
     @staticmethod
@@ -256,12 +260,8 @@ class Scene:
 
 def _geometry(log, plant: str, plant_type: str) -> dict[str, float]:
     """The plant's drawing lengths (``l``, ``d``) from its diagram parameters."""
-    import importlib
-
-    from runner.plot import _PLANT_MODULES
-
-    cls = getattr(importlib.import_module(f"blocks.plants.{_PLANT_MODULES[plant_type]}"), plant_type)
-    params = _diagram_doc(log).get("blocks", {}).get(plant, {}).get("params", {})
+    cls = plant_class(plant_type)
+    params = diagram_doc(log).get("blocks", {}).get(plant, {}).get("params", {})
     values = json.loads(log.metadata.get("run", {}).get("parameters", "{}") or "{}")
     geometry = {}
     for name in ("l", "d"):
@@ -339,7 +339,7 @@ class _Arm:
         L = geo["l"]
         w = 0.2 * L
         ax.plot([0, L], [0, 0], "k--", linewidth=1.0)
-        reference, = ax.plot([], [], color="C3", linestyle="--", linewidth=1.2)
+        reference, = ax.plot([], [], color="C3", linestyle="--", linewidth=1.2, label="reference theta_r")
         link = Polygon(np.zeros((4, 2)), closed=True, facecolor="C0", edgecolor="k")
         ax.add_patch(link)
         ax.plot([0], [0], "o", color="k", markersize=6, zorder=3)
@@ -403,7 +403,7 @@ class _Satellite:
     def draw(cls, ax, x, geo, target) -> tuple[Update, list]:
         L, w = cls.LENGTH, cls.WIDTH
         ax.plot([-2 * L, 2 * L], [0, 0], "k--", linewidth=1.0)
-        reference, = ax.plot([], [], color="C3", linestyle="--", linewidth=1.2)
+        reference, = ax.plot([], [], color="C3", linestyle="--", linewidth=1.2, label="reference phi_r")
         body_pts = np.array([
             [w / 2, -w / 2], [w / 2, -w / 6], [w / 2 + w / 6, -w / 6], [w / 2 + w / 6, w / 6],
             [w / 2, w / 6], [w / 2, w / 2], [-w / 2, w / 2], [-w / 2, w / 6],
@@ -495,7 +495,8 @@ class _BallBeam:
         ball = Circle((0, 0), r, facecolor="C0", edgecolor="k")
         moving = [beam, ball]
         if target is not None:
-            moving.append(Circle((0, 0), r, facecolor="none", edgecolor="C3", linestyle="--"))
+            moving.append(Circle((0, 0), r, facecolor="none", edgecolor="C3", linestyle="--",
+                                 label="reference z_r"))
         for patch in moving:
             ax.add_patch(patch)
 
@@ -541,7 +542,7 @@ class _VTOL:
         moving = [arm, body, *rotors]
         tw, th = 0.5 * d, 0.25 * d
         if target is not None:
-            moving.append(Rectangle((0, 0), tw, th, facecolor="C3", edgecolor="k"))
+            moving.append(Rectangle((0, 0), tw, th, facecolor="C3", edgecolor="k", label="target z_t"))
         for patch in moving[1:]:
             ax.add_patch(patch)
 
@@ -571,7 +572,7 @@ def _ground_marker(ax, target, y: float, size: float) -> tuple[Update, list]:
     if target is None:
         return (lambda k: None), []
     shape = np.array([[0, y + size / 2], [-size / 2, y - size / 2], [size / 2, y - size / 2]])
-    marker = Polygon(shape, closed=True, facecolor="C3", edgecolor="k")
+    marker = Polygon(shape, closed=True, facecolor="C3", edgecolor="k", label="reference z_r")
     ax.add_patch(marker)
 
     def update(k):

@@ -46,6 +46,10 @@ def main(argv: list[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return EXIT_INTERRUPT
+    except BrokenPipeError:
+        # The reader went away (`runner fmu info X | head`): not an error of ours.
+        sys.stderr.close()
+        return EXIT_OK
     except Exception as exc:  # an unexpected failure still gets one line, not a traceback
         if args.debug:
             raise
@@ -95,10 +99,8 @@ def build_parser() -> argparse.ArgumentParser:
 def _add_fmu_commands(sub, common) -> None:
     fmu = sub.add_parser("fmu", parents=[common], help="inspect and build FMUs")
     fmu_sub = fmu.add_subparsers(dest="fmu_command", metavar="FMU_COMMAND")
-    try:  # TEMP-INTEGRATION: remove the guard once fmu_cli/fmu_build land
-        from runner import fmu_build, fmu_cli
-    except ImportError:
-        return
+    from runner import fmu_build, fmu_cli
+
     fmu_cli.add_fmu_commands(fmu_sub, common)
     fmu_build.add_build_command(fmu_sub, common)
 

@@ -450,11 +450,35 @@ def _evaluate(value: Any, kind: str, values: dict[str, Any], evaluate_parameter)
     """A block parameter's JSON value with expression strings evaluated (numeric kinds only)."""
     if kind in _LITERAL_KINDS:
         return value
+    if kind == "mapping":
+        if not isinstance(value, dict):
+            return value
+        return {key: _mapping_value(v, values, evaluate_parameter) for key, v in value.items()}
     if isinstance(value, str):
         return evaluate_parameter(value, values)
     if isinstance(value, list):
         items = [_evaluate(v, kind, values, evaluate_parameter) for v in value]
         return np.array(items, dtype=float) if items and all(np.ndim(v) == np.ndim(items[0]) for v in items) else items
+    return value
+
+
+def _mapping_value(value: Any, values: dict[str, Any], evaluate_parameter) -> Any:
+    """A string in a mapping is an expression when all its names are known, else a literal.
+
+    So ``{"Js": "Js*1.1"}`` follows the diagram parameter while an FMU
+    Enumeration item name or String value (``{"mode": "fast"}``) passes as text.
+    """
+    if not isinstance(value, str):
+        return value
+    from blocks.expression import ExpressionError, names_in
+    from runner.expr import PARAMETER_NAMESPACE
+
+    try:
+        names = names_in(value)
+    except ExpressionError:
+        return value
+    if all(n in values or n in PARAMETER_NAMESPACE for n in names):
+        return evaluate_parameter(value, values)
     return value
 
 

@@ -21,9 +21,9 @@ from typing import Callable
 
 import numpy as np
 
-from blocks.base import Block, StepError
+from blocks.base import Block, BlockError, StepError
 from runner.diagram import Diagram, Port
-from runner.errors import SimulationError
+from runner.errors import DiagramError, Problem, SimulationError
 
 
 @dataclass
@@ -93,9 +93,15 @@ def compile_plan(diagram: Diagram, batch: int = 1) -> Plan:
         for blk in blocks:
             blk.initialize(batch, block_rng(diagram.seed, blk.name))
             initialized.append(blk)
-    except Exception:
-        for blk in initialized:
-            blk.finalize()
+    except BaseException as exc:
+        for done in initialized:
+            done.finalize()
+        where = f"block '{blk.name}' ({diagram.types[blk.name]})"
+        if isinstance(exc, BlockError):
+            sub = f".params.{exc.param}" if exc.param else ""
+            raise DiagramError([Problem(str(diagram.file), f"$.blocks.{blk.name}{sub}", f"{where}: {exc}")]) from None
+        if isinstance(exc, StepError):
+            raise SimulationError(f"{where} failed to initialize: {exc}", block=blk.name, t=0.0, step=0) from None
         raise
     return plan
 

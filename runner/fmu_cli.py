@@ -21,7 +21,7 @@ def add_fmu_commands(subparsers, common=None) -> None:
 
 def cmd_fmu_info(args) -> int:
     """Print the report; a bad FMU is one line on stderr and exit code 2."""
-    from runner.fmu_cache import FMUFileError
+    from blocks.fmu_archive import FMUFileError
     from runner.fmu_info import fmu_info_text
 
     try:

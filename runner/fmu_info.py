@@ -1,87 +1,19 @@
 """What an FMU is and whether this machine can run it (``runner fmu info FMU``).
 
-:func:`check_platform` is the check a diagram's FMU block runs during
-validation: it names the binary this platform needs and the platforms the FMU
-has binaries for. :func:`fmu_info_text` is the text of ``runner fmu info``.
+:func:`fmu_info_text` is the text of ``runner fmu info``; the platform check it
+reports is :func:`blocks.fmu_archive.check_platform`, the one a diagram's FMU
+block runs during validation.
 """
 
 from __future__ import annotations
 
 import os
-import zipfile
-from pathlib import Path, PurePosixPath
+from pathlib import Path
 
-from runner.fmu_cache import read_description
+from blocks.fmu_archive import binary_platforms, check_platform, has_sources, read_description, this_platform
 
 _CAUSALITY_ORDER = ("input", "output", "parameter", "calculatedParameter", "structuralParameter",
                     "independent", "local")
-_LIB_EXTENSIONS = (".so", ".dll", ".dylib")
-
-
-def _entries(where: str | os.PathLike) -> list[str]:
-    """Archive entry names of an FMU file, or relative file names of an extracted FMU folder."""
-    if os.path.isdir(where):
-        names = []
-        for dirpath, _, files in os.walk(where):
-            for f in files:
-                names.append(Path(os.path.relpath(os.path.join(dirpath, f), where)).as_posix())
-        return names
-    with zipfile.ZipFile(where) as zf:
-        return zf.namelist()
-
-
-def binary_platforms(where: str | os.PathLike) -> list[str]:
-    """Folders under ``binaries/`` that hold a shared library, e.g. ``['linux64', 'win64']``."""
-    found = []
-    for name in _entries(where):
-        parts = PurePosixPath(name).parts
-        if len(parts) == 3 and parts[0] == "binaries" and parts[2].endswith(_LIB_EXTENSIONS):
-            if parts[1] not in found:
-                found.append(parts[1])
-    return sorted(found)
-
-
-def has_sources(where: str | os.PathLike) -> bool:
-    return any(n.startswith("sources/") and n.endswith((".c", ".cpp")) for n in _entries(where))
-
-
-def this_platform(model_description) -> str:
-    """The ``binaries/`` folder name this machine loads: FMI 1/2 ``linux64``, FMI 3 ``x86_64-linux``."""
-    import fmpy
-
-    return fmpy.platform_tuple if model_description.fmiMajorVersion >= 3 else fmpy.platform
-
-
-def check_platform(model_description, unzipdir_or_path: str | os.PathLike, label: str | None = None,
-                   interface: str | None = None) -> str | None:
-    """Why this machine cannot load the FMU's binary, or None if it can.
-
-    ``interface`` (``"cosimulation"`` / ``"model_exchange"``) names the
-    interface whose model identifier must have a binary; None accepts either.
-    The message reads ``FMU 'x.fmu' has no binary for linux64 (it has: win64)``.
-    """
-    import fmpy
-
-    label = label or Path(unzipdir_or_path).name
-    platform = this_platform(model_description)
-    md = model_description
-    wanted = {"cosimulation": [md.coSimulation], "model_exchange": [md.modelExchange],
-              None: [md.coSimulation, md.modelExchange]}[interface]
-    identifiers = [i.modelIdentifier for i in wanted if i is not None]
-    names = set(_entries(unzipdir_or_path))
-    for ident in identifiers:
-        if f"binaries/{platform}/{ident}{fmpy.sharedLibraryExtension}" in names:
-            return None
-    have = binary_platforms(unzipdir_or_path)
-    if platform in have:
-        libs = ", ".join(sorted(f"{ident}{fmpy.sharedLibraryExtension}" for ident in identifiers))
-        return (f"FMU '{label}' has binaries/{platform}/ but not the library it needs ({libs})")
-    listed = ", ".join(have) if have else "none"
-    if has_sources(unzipdir_or_path):
-        listed += "; C sources, not compiled"
-    return f"FMU '{label}' has no binary for {platform} (it has: {listed})"
-
-
 def fmu_info_text(path: str | os.PathLike) -> str:
     """The report of ``runner fmu info``; raises FMUFileError for an unusable file."""
     from blocks.fmu import is_port_type, port_name
@@ -117,11 +49,15 @@ def fmu_info_text(path: str | os.PathLike) -> str:
         lines.append("default exp.  " + (", ".join(parts) if parts else "(empty)"))
     else:
         lines.append("default exp.  none")
-    problem = check_platform(md, path, label=path.name)
+    if md.fmiMajorVersion not in (2, 3):
+        problem = f"the FMU block runs FMI 2.0 and 3.0, this is {md.fmiVersion}"
+    elif md.fmiMajorVersion == 3 and md.coSimulation is None:
+        problem = "the FMU block runs FMI 3.0 co-simulation only, this FMU has model exchange"
+    else:
+        problem = check_platform(md, path, label=path.name,
+                                 interface="cosimulation" if md.fmiMajorVersion == 3 else None)
     if problem:
         lines.append(f"runs here     no: {problem}")
-    elif md.fmiMajorVersion not in (2, 3):
-        lines.append(f"runs here     no: the FMU block runs FMI 2.0 and 3.0, this is {md.fmiVersion}")
     else:
         lines.append(f"runs here     yes ({this_platform(md)} binary)")
 

@@ -21,8 +21,8 @@ What is drawn, by default, from what the diagram declares:
 ``signals`` replaces all of that with one axis per named signal, ``"block.port"`` (every
 component of a wider port on that axis) or ``"block.port[i]"`` (one component).
 
-Response, observer and plant panels go in one column; with observer panels, those take
-a second column. More than six panels of other kinds wrap into two columns.
+Up to :data:`MAX_ROWS` panels go in one column, more fill two columns, top to bottom
+then left to right, in the order above.
 matplotlib is imported only when a figure is drawn and used through its Agg canvas
 directly (no pyplot, so no global backend switch in the caller's session).
 """
@@ -42,6 +42,7 @@ import numpy as np
 OBSERVER_TYPES = ("Observer", "DisturbanceObserver")
 PLANT_TYPES = ("Arm", "Pendulum", "Satellite", "MassSpringDamper", "BallBeam", "VTOL")
 MAX_DEFAULT_SIGNALS = 12
+MAX_ROWS = 5
 FIGURE_FORMATS = ("png", "pdf", "svg", "jpg", "jpeg")
 
 # Where each plant class lives, so its state names are read without loading the library.
@@ -67,7 +68,8 @@ def open_log(path: str | os.PathLike):
         raise PlotError(f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc})") from None
 
 
-def _diagram_doc(log) -> dict:
+def diagram_doc(log) -> dict:
+    """The diagram attachment of a log as a JSON object (``{}`` if absent or unreadable)."""
     try:
         doc = json.loads(log.diagram) if log.diagram else {}
     except json.JSONDecodeError:
@@ -80,7 +82,7 @@ def block_types(log) -> dict[str, str]:
     text = log.metadata.get("run", {}).get("block_types")
     if text:
         return json.loads(text)
-    blocks = _diagram_doc(log).get("blocks", {})
+    blocks = diagram_doc(log).get("blocks", {})
     return {bid: spec.get("type", "") for bid, spec in blocks.items() if isinstance(spec, dict)}
 
 
@@ -90,12 +92,16 @@ def responses(log) -> list[dict]:
     return json.loads(text) if text else []
 
 
-def plant_states(type_name: str) -> list[str]:
-    """State component names of a design-study plant type, in state order."""
+def plant_class(type_name: str):
+    """The block class of a design-study plant type (one of :data:`PLANT_TYPES`)."""
     import importlib
 
-    module = importlib.import_module(f"blocks.plants.{_PLANT_MODULES[type_name]}")
-    return [name for name, _ in getattr(module, type_name).states]
+    return getattr(importlib.import_module(f"blocks.plants.{_PLANT_MODULES[type_name]}"), type_name)
+
+
+def plant_states(type_name: str) -> list[str]:
+    """State component names of a design-study plant type, in state order."""
+    return [name for name, _ in plant_class(type_name).states]
 
 
 def find_plants(log) -> list[tuple[str, str]]:
@@ -146,10 +152,32 @@ class Panel:
     hlines: list[tuple[float, str]] = field(default_factory=list)
 
 
-def _component_lines(name: str, values: np.ndarray, style: dict | None = None) -> list[Line]:
+def _component_lines(name: str, values: np.ndarray, style: dict | None = None,
+                     names: list[str] | None = None, role: str = "") -> list[Line]:
+    """One line per component, labelled ``name[i] (state name) (role)``."""
+    role = f" ({role})" if role else ""
     if values.shape[1] == 1:
-        return [Line(name, values[:, 0], dict(style or {}))]
-    return [Line(f"{name}[{i}]", values[:, i], dict(style or {})) for i in range(values.shape[1])]
+        return [Line(name + role, values[:, 0], dict(style or {}))]
+    return [Line(f"{name}[{i}]" + (f" ({names[i]})" if names else "") + role, values[:, i], dict(style or {}))
+            for i in range(values.shape[1])]
+
+
+def _state_names(log, name: str) -> list[str] | None:
+    """The plant's state names when ``name`` is a design-study plant's ``state`` port."""
+    match = _INDEXED.match(name)
+    block, _, port = (match["name"] if match else name).partition(".")
+    plant_type = block_types(log).get(block)
+    if port != "state" or plant_type not in PLANT_TYPES:
+        return None
+    names = plant_states(plant_type)
+    return [names[int(match["index"])]] if match and int(match["index"]) < len(names) else names
+
+
+def _chosen_panel(log, name: str, log_path) -> Panel:
+    values = signal(log, name, log_path)
+    names = _state_names(log, name)
+    title = f"{name} ({names[0]})" if names and values.shape[1] == 1 else name
+    return Panel(title, _component_lines(name, values, {}, names))
 
 
 def response_panels(log) -> list[Panel]:
@@ -158,10 +186,10 @@ def response_panels(log) -> list[Panel]:
     for r in responses(log):
         lines = []
         if r.get("reference") in log.signals:
-            lines += _component_lines(f"{r['reference']} (reference)", signal(log, r["reference"]),
-                                      {"linestyle": "--", "color": "k"})
+            lines += _component_lines(r["reference"], signal(log, r["reference"]),
+                                      {"linestyle": "--", "color": "k"}, role="reference")
         if r.get("output") in log.signals:
-            lines += _component_lines(f"{r['output']} (output)", signal(log, r["output"]), {"color": "C0"})
+            lines += _component_lines(r["output"], signal(log, r["output"]), {"color": "C0"}, role="output")
         if lines:
             panels.append(Panel(f"{r.get('name', r.get('output'))}: reference and output", lines))
         effort = r.get("effort")
@@ -181,9 +209,13 @@ def _pair_components(x: np.ndarray, xhat: np.ndarray) -> list[int]:
     from scipy.optimize import linear_sum_assignment
 
     finite = np.isfinite(x).all(axis=1) & np.isfinite(xhat).all(axis=1)
-    diff = xhat[finite][:, :, None] - x[finite][:, None, :]
-    cost = np.sqrt(np.mean(diff**2, axis=0)) if finite.any() else np.zeros((xhat.shape[1], x.shape[1]))
-    rows, cols = linear_sum_assignment(cost)
+    if not finite.any():
+        return list(range(xhat.shape[1]))
+    x, xhat = x[finite], xhat[finite]
+    # Relative to the state's own size, so that two small states (an angle, a rate) do not
+    # pair up just for being small.
+    rms_error = np.sqrt(np.mean((xhat[:, :, None] - x[:, None, :]) ** 2, axis=0))
+    rows, cols = linear_sum_assignment(rms_error / np.maximum(np.sqrt(np.mean(x**2, axis=0)), 1e-12))
     return [int(c) for _, c in sorted(zip(rows, cols))]
 
 
@@ -196,12 +228,14 @@ def observer_panels(log) -> list[Panel]:
         if typ not in OBSERVER_TYPES or f"{obs}.xhat" not in log.signals or not plants:
             continue
         xhat = signal(log, f"{obs}.xhat")
-        plant, plant_type = next(((b, t) for b, t in plants
-                                  if log.signals[f"{b}.state"].reshape(len(log.t), -1).shape[1] == xhat.shape[1]),
-                                 plants[0])
-        x = signal(log, f"{plant}.state")
-        if xhat.shape[1] > x.shape[1]:
+        states = {bid: signal(log, f"{bid}.state") for bid, _ in plants}
+        # The plant whose state has the estimate's width, else the first one that is wide enough.
+        fits = [(b, t) for b, t in plants if states[b].shape[1] == xhat.shape[1]] or \
+               [(b, t) for b, t in plants if states[b].shape[1] > xhat.shape[1]]
+        if not fits:
             continue
+        plant, plant_type = fits[0]
+        x = states[plant]
         names = plant_states(plant_type)
         errors = []
         for i, j in enumerate(_pair_components(x, xhat)):
@@ -216,19 +250,18 @@ def observer_panels(log) -> list[Panel]:
     return panels
 
 
-def default_panels(log) -> tuple[list[Panel], list[Panel], str]:
-    """(left column, right column, note) drawn when no signals are chosen."""
-    left, right = response_panels(log), observer_panels(log)
-    if left or right:
-        return left, right, ""
+def default_panels(log) -> tuple[list[Panel], str]:
+    """The panels drawn when no signals are chosen, and a note for the title."""
+    panels = response_panels(log) + observer_panels(log)
+    if panels:
+        return panels, ""
     scalars = [name for name, values in log.signals.items() if values.ndim == 1]
     note = ""
     if len(scalars) > MAX_DEFAULT_SIGNALS:
         note = (f"first {MAX_DEFAULT_SIGNALS} of {len(scalars)} signals; "
                 "choose with --signals, or declare responses in the diagram")
-    panels = [Panel(name, [Line(name, log.signals[name], {"color": "C0"})])
-              for name in scalars[:MAX_DEFAULT_SIGNALS]]
-    return panels, [], note
+    return [Panel(name, [Line(name, log.signals[name], {"color": "C0"})])
+            for name in scalars[:MAX_DEFAULT_SIGNALS]], note
 
 
 def default_figure_path(log_path: str | os.PathLike, suffix: str) -> Path:
@@ -273,44 +306,39 @@ def plot_log(log_path: str | os.PathLike, out_path: str | os.PathLike | None = N
     log = open_log(log_path)
     wanted = [s.strip() for item in (signals or []) for s in item.split(",") if s.strip()]
     if wanted:
-        left = [Panel(name, _component_lines(name, signal(log, name, log_path), {})) for name in wanted]
-        right, note = [], ""
+        panels = [_chosen_panel(log, name, log_path) for name in wanted]
+        note = ""
     else:
-        left, right, note = default_panels(log)
-    if not left and not right:
+        panels, note = default_panels(log)
+    if not panels:
         raise PlotError(f"{log_path}: the log holds no signals to plot")
-    if not right and len(left) > 6:
-        half = math.ceil(len(left) / 2)
-        left, right = left[:half], left[half:]
     name = log.metadata.get("run", {}).get("diagram_name", Path(log_path).stem)
     title = name if log.status == "ok" else f"{name} (run {log.status})"
-    fig = _draw(log.t, left, right, title, note)
+    fig = _draw(log.t, panels, title, note)
     out.parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(out, dpi=100)
     return out
 
 
-def _draw(t: np.ndarray, left: list[Panel], right: list[Panel], title: str, note: str):
+def _draw(t: np.ndarray, panels: list[Panel], title: str, note: str):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    columns = [col for col in (left, right) if col]
-    rows = max(len(col) for col in columns)
-    fig = Figure(figsize=(6.4 * len(columns), 1.9 * rows + 1.0), layout="constrained")
+    n_cols = 1 if len(panels) <= MAX_ROWS else 2
+    rows = math.ceil(len(panels) / n_cols)
+    fig = Figure(figsize=(6.4 * n_cols, max(3.6, 1.9 * rows + 1.0)), layout="constrained")
     FigureCanvasAgg(fig)
     fig.suptitle(title + (f"\n({note})" if note else ""))
-    grids = fig.add_gridspec(1, len(columns))
-    first = None
-    for c, col in enumerate(columns):
-        cells = grids[0, c].subgridspec(rows, 1)
-        for r, panel in enumerate(col):
-            ax = fig.add_subplot(cells[r, 0], sharex=first)
-            first = first or ax
-            _draw_panel(ax, t, panel)
-            if r == len(col) - 1:
-                ax.set_xlabel("t [s]")
-            else:
-                ax.tick_params(labelbottom=False)
+    axes = fig.subplots(rows, n_cols, sharex=True, squeeze=False)
+    for j, ax in enumerate(axes.T.flat):  # column by column
+        if j >= len(panels):
+            ax.set_visible(False)
+            continue
+        _draw_panel(ax, t, panels[j])
+        last_in_column = (j + 1) % rows == 0 or j == len(panels) - 1
+        if last_in_column:
+            ax.set_xlabel("t [s]")
+            ax.tick_params(labelbottom=True)
     return fig
 
 
@@ -323,5 +351,5 @@ def _draw_panel(ax, t: np.ndarray, panel: Panel) -> None:
     ax.grid(True, alpha=0.3)
     if len(t):
         ax.set_xlim(t[0], t[-1] if t[-1] > t[0] else t[0] + 1)
-    if len(panel.lines) + sum(1 for _, label in panel.hlines if label) > 1 or panel.lines[0].label != panel.title:
+    if len(panel.lines) + sum(1 for _, label in panel.hlines if label) > 1:
         ax.legend(fontsize=8, loc="best")

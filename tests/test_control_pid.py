@@ -230,6 +230,17 @@ def test_trapezoidal_integral_of_a_constant_error():
     np.testing.assert_allclose(u[:, 0, 0], 3.0 * (TS / 2 * e + k * TS * e), rtol=1e-12)
 
 
+@pytest.mark.parametrize("y0, kick", [(0.0, True), (0.3, False)])
+def test_initial_measurement_y0(y0, kick):
+    """kd alone on a constant y = 0.3: the book's y[-1] = 0 gives a decaying kick, y0 = y[0] none."""
+    n, kd, sigma = 50, 2.0, 0.05
+    u = run_block({"kp": 0.0, "kd": kd, "y0": y0}, [np.zeros((n, 1, 1)), np.full((n, 1, 1), 0.3)])
+    beta = (2 * sigma - TS) / (2 * sigma + TS)
+    expected = -kd * (1 - beta) / TS * (0.3 - y0) * beta ** np.arange(n)
+    np.testing.assert_allclose(u[:, 0, 0], expected, rtol=1e-12, atol=1e-15)
+    assert np.any(u != 0) == kick
+
+
 def test_back_calculation_holds_effort_at_the_limit():
     """Held in saturation by a constant error, the integrator settles where back-calculation balances it."""
     n = 100
@@ -273,6 +284,7 @@ def test_bad_parameters(params, message):
 
 @pytest.mark.parametrize("params, message", [
     ({"kp": [1.0, 2.0]}, r"parameter 'kp' has 2 elements but the signal width is 3"),
+    ({"kp": 1.0, "y0": [0.0, 1.0]}, r"parameter 'y0' has 2 elements but the signal width is 3"),
     ({"kp": 1.0, "lower": [0.0, 1.0, 2.0], "upper": 0.5}, r"parameter 'lower' must not exceed 'upper'"),
 ])
 def test_bad_parameters_for_the_width(params, message):

@@ -24,9 +24,10 @@ from fmpy.fmi3 import FMU3Slave
 
 from blocks.base import BlockError, StepError
 from blocks.fmu import FMU, _log_text, port_name, variable_name
-from runner import fmu_cache
-from runner.fmu_cache import FMUFileError, check_archive, extract, unsafe_entry
-from runner.fmu_info import check_platform, fmu_info_text
+from blocks import fmu_archive as fmu_cache
+from blocks.fmu_archive import FMUFileError, check_archive, extract, unsafe_entry
+from blocks.fmu_archive import check_platform
+from runner.fmu_info import fmu_info_text
 from tests.blockharness import prepare, simulate
 from tests.fmu_fixtures import REPO, events_fmu, rewrite_fmu, thirdparty_fmus  # noqa: F401  (fixtures)
 

@@ -100,7 +100,6 @@ def run(diagram, tmp_path, *extra):
 
 # -- (b) PID loop around Mass_Damper.fmu ------------------------------------------------------
 
-@pytest.mark.slow
 def test_euler_cosimulation_at_Ts_diverges_with_a_clear_error(thirdparty_fmus, tmp_path):
     diagram = place_diagram("mass_damper_fmu_cs.json", tmp_path, thirdparty_fmus)
     proc, out = run(diagram, tmp_path, "--set", "substeps=1")
@@ -121,7 +120,6 @@ def test_euler_cosimulation_at_Ts_diverges_with_a_clear_error(thirdparty_fmus, t
     assert np.max(np.abs(result["y"])) > 1e6
 
 
-@pytest.mark.slow
 def test_cosimulation_with_substeps_tracks(thirdparty_fmus, tmp_path):
     diagram = place_diagram("mass_damper_fmu_cs.json", tmp_path, thirdparty_fmus)
     proc, out = run(diagram, tmp_path)
@@ -138,7 +136,6 @@ def test_cosimulation_with_substeps_tracks(thirdparty_fmus, tmp_path):
     assert (y[t >= 1.0].max() - 0.2) / 0.2 < 0.03  # with under 3 % overshoot
 
 
-@pytest.mark.slow
 def test_model_exchange_with_rk4_tracks_as_designed(thirdparty_fmus, tmp_path):
     diagram = place_diagram("mass_damper_fmu_me.json", tmp_path, thirdparty_fmus)
     proc, out = run(diagram, tmp_path)

@@ -101,7 +101,7 @@ def test_function_of_time_over_steps():
         ({"expr": "u", "params": {"a b": 1}}, "params", "params name 'a b' is not a valid identifier"),
         ({"expr": "u", "params": {"k": "k0"}}, "params", "params entry 'k': unknown name 'k0'"),
         ({"expr": "u", "params": [1]}, "params",
-         "parameter 'params' must be an object of named constants, got list"),
+         "parameter 'params' must be an object {name: value}, got [1]"),
         ({"expr": "t", "n_inputs": 0}, "width", "parameter 'width' is required when 'n_inputs' is 0"),
         ({"expr": "u", "width": 0}, "width", "parameter 'width' must be at least 1, got 0"),
         ({"expr": "u", "n_inputs": -1}, "n_inputs", "parameter 'n_inputs' must be 0 or more, got -1"),

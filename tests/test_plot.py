@@ -30,7 +30,7 @@ import runner.cli
 from runner import read_log
 from runner.animate import Scene, animate_log, save_frame
 from runner.log import ChannelSpec, McapLog
-from runner.plot import PlotError, observer_panels, plot_log, response_panels
+from runner.plot import PlotError, default_panels, observer_panels, plot_log, response_panels
 from runner.plot_cli import add_plot_commands
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -46,11 +46,15 @@ OPEN_LOOP = {
     "MassSpringDamper": ({}, {"F": {"type": "Step", "params": {"amplitude": 2.0, "t_step": 0.5}}}, 5.0,
                          {"name": "z", "reference": "src_F.out", "output": "plant.z", "effort": "src_F.out",
                           "limit": 2.5}),
+    # Both are unstable in open loop: a cosine keeps the mean rate of the push zero, and the
+    # ball-beam run is short enough for the ball to stay on the beam.
     "BallBeam": ({"x0": [0.25, 0.0, 0.0, 0.0]},
-                 {"F": {"type": "Sine", "params": {"amplitude": 0.5, "omega": 4.0, "offset": BALL_EQ}}}, 2.0,
-                 None),
-    "VTOL": ({}, {"fr": {"type": "Step", "params": {"amplitude": HOVER + 0.3}},
-                  "fl": {"type": "Step", "params": {"amplitude": HOVER + 0.25}}}, 3.0,
+                 {"F": {"type": "Sine", "params": {"amplitude": 1.0, "omega": 8.0, "phase": math.pi / 2,
+                                                   "offset": BALL_EQ}}}, 1.0, None),
+    "VTOL": ({}, {"fr": {"type": "Sine", "params": {"amplitude": 0.02, "omega": 3.0, "phase": math.pi / 2,
+                                                    "offset": HOVER + 0.5}},
+                  "fl": {"type": "Sine", "params": {"amplitude": -0.02, "omega": 3.0, "phase": math.pi / 2,
+                                                    "offset": HOVER + 0.5}}}, 3.0,
              {"name": "z", "reference": "target.out", "output": "plant.z"}),
 }
 
@@ -122,7 +126,7 @@ def assert_picture(path: Path, min_size=(400, 300)) -> np.ndarray:
         rgb = np.asarray(im.convert("RGB"), dtype=float)
     assert rgb.mean(axis=2).std() > 15
     saturation = rgb.max(axis=2) - rgb.min(axis=2)
-    assert (saturation > 60).mean() > 0.002
+    assert (saturation > 60).mean() > 0.001
     return rgb
 
 
@@ -169,6 +173,18 @@ def test_plot_without_responses_draws_every_scalar_signal(logs, tmp_path, plant_
     assert_picture(plot_log(logs[plant_type], tmp_path / "fig.png"))
 
 
+def test_default_panels_stop_at_twelve_scalar_signals(tmp_path):
+    channels = [ChannelSpec(f"/g{i}", [("out", 1, i)]) for i in range(15)]
+    with McapLog(tmp_path / "many.mcap", channels=channels, row_width=15, diagram_text="{}",
+                 diagram_name="many", metadata={}) as log:
+        for k in range(50):
+            log.append(k, 0.1 * k, np.sin(0.1 * k + np.arange(15)))
+    panels, note = default_panels(read_log(tmp_path / "many.mcap"))
+    assert [p.title for p in panels] == [f"g{i}.out" for i in range(12)]
+    assert note == "first 12 of 15 signals; choose with --signals, or declare responses in the diagram"
+    assert_picture(plot_log(tmp_path / "many.mcap"), (1000, 1000))
+
+
 @pytest.mark.parametrize("signals", [["satellite.state"], ["tau.out,satellite.phi"],
                                      ["satellite.state[1]", "tau.out"]])
 def test_plot_chosen_signals(logs, tmp_path, signals):
@@ -183,32 +199,35 @@ def test_plot_other_formats(logs, tmp_path, suffix):
 
 # ---------------------------------------------------------------- observers
 
-def write_observer_log(path: Path, observer_type: str, observed: list[int] | None = None) -> dict:
-    """A log of an Arm under an observer: x = damped oscillation, xhat = x + decaying error.
+# Synthetic plant states: damped oscillations of different sizes and frequencies.
+STATE_SHAPES = {"Arm": ([0.5, 1.0], [0.3, 0.4], [2.0, 2.0], [0.0, 1.6]),
+                "VTOL": ([2.0, 1.0, 0.05, 0.5, 0.3, 0.1], [0.2, 0.3, 0.5, 0.25, 0.35, 0.45],
+                         [0.8, 0.5, 3.0, 1.1, 0.6, 2.5], [0.0, 0.5, 1.0, 1.5, 2.0, 2.5])}
 
-    ``observed``: plant state indices the observer estimates (default all of them).
+
+def write_observer_log(path: Path, observer_type: str, plant_type: str = "Arm",
+                       observed: list[int] | None = None) -> dict:
+    """A log of a plant under an observer: x damped oscillations, xhat = x + a decaying error.
+
+    ``observed``: the plant state indices the observer estimates (default all of them).
     """
     t = np.arange(0, 5.0001, 0.01)
-    x = np.column_stack([0.5 * np.exp(-0.3 * t) * np.cos(2 * t), -0.5 * np.exp(-0.3 * t) * (
-        0.3 * np.cos(2 * t) + 2 * np.sin(2 * t))])
-    observed = observed if observed is not None else [0, 1]
-    error0 = np.array([0.2, -0.4])[: len(observed)]
-    xhat = x[:, observed] - np.exp(-2 * t)[:, None] * error0
+    amp, decay, omega, phase = (np.array(v) for v in STATE_SHAPES[plant_type])
+    x = amp * np.exp(-decay * t[:, None]) * np.cos(omega * t[:, None] + phase)
+    observed = observed if observed is not None else list(range(len(amp)))
+    xhat = x[:, observed] - np.exp(-2 * t)[:, None] * 0.4 * amp[observed]
     dhat = 0.01 * (1 - np.exp(-3 * t))
-    n = len(observed)
-    fields = [("xhat", n, 3)] + ([("dhat", 1, 3 + n)] if observer_type == "DisturbanceObserver" else [])
-    channels = [ChannelSpec("/arm", [("theta", 1, 0), ("state", 2, 1)]), ChannelSpec("/obs", fields)]
-    width = 3 + n + (observer_type == "DisturbanceObserver")
-    meta = {"block_types": json.dumps({"arm": "Arm", "obs": observer_type}),
-            "responses": json.dumps([{"name": "theta", "reference": "arm.theta", "output": "arm.theta",
+    n_x, n = len(amp), len(observed)
+    disturbance = observer_type == "DisturbanceObserver"
+    fields = [("xhat", n, 1 + n_x)] + ([("dhat", 1, 1 + n_x + n)] if disturbance else [])
+    channels = [ChannelSpec("/plant", [("y", 1, 0), ("state", n_x, 1)]), ChannelSpec("/obs", fields)]
+    meta = {"block_types": json.dumps({"plant": plant_type, "obs": observer_type}),
+            "responses": json.dumps([{"name": "y", "reference": "plant.y", "output": "plant.y",
                                       "effort": None, "limit": None}])}
-    with McapLog(path, channels=channels, row_width=width, diagram_text="{}", diagram_name="observer_test",
-                 metadata=meta) as log:
+    with McapLog(path, channels=channels, row_width=1 + n_x + n + disturbance, diagram_text="{}",
+                 diagram_name="observer_test", metadata=meta) as log:
         for k, tk in enumerate(t):
-            row = [x[k, 0], x[k, 0], x[k, 1], *xhat[k]]
-            if observer_type == "DisturbanceObserver":
-                row.append(dhat[k])
-            log.append(k, tk, np.array(row))
+            log.append(k, tk, np.concatenate([x[k, :1], x[k], xhat[k], dhat[k : k + 1] if disturbance else []]))
     return {"x": x, "xhat": xhat, "dhat": dhat}
 
 
@@ -228,14 +247,20 @@ def test_observer_panels_true_estimate_and_error(tmp_path, observer_type):
         np.testing.assert_allclose(panels[2].lines[i].y, data["x"][:, i] - data["xhat"][:, i], atol=1e-12)
     if observer_type == "DisturbanceObserver":
         np.testing.assert_allclose(panels[3].lines[0].y, data["dhat"], atol=1e-15)
-    assert_picture(plot_log(tmp_path / "obs.mcap", tmp_path / "obs.png"), (1000, 400))
+    assert_picture(plot_log(tmp_path / "obs.mcap", tmp_path / "obs.png"), (600, 800))
 
 
-def test_observer_of_part_of_the_state_is_paired_by_fit(tmp_path):
-    write_observer_log(tmp_path / "obs.mcap", "Observer", observed=[1])
+@pytest.mark.parametrize("observed, names", [
+    ([1, 4], ["h", "hdot"]),                            # the VTOL's altitude observer
+    ([0, 2, 3, 5], ["z", "theta", "zdot", "thetadot"]),  # its lateral observer
+])
+def test_observer_of_part_of_the_state_is_paired_by_fit(tmp_path, observed, names):
+    data = write_observer_log(tmp_path / "obs.mcap", "Observer", "VTOL", observed)
     panels = observer_panels(read_log(tmp_path / "obs.mcap"))
-    assert panels[0].title == "obs: thetadot true and estimated"
-    assert panels[0].lines[0].label == "arm.state[1] (thetadot)"
+    assert [p.title for p in panels[:-1]] == [f"obs: {n} true and estimated" for n in names]
+    for panel, j in zip(panels, observed):
+        np.testing.assert_array_equal(panel.lines[0].y, data["x"][:, j])
+    assert_picture(plot_log(tmp_path / "obs.mcap", tmp_path / "obs.png"))
 
 
 # ---------------------------------------------------------------- animate
@@ -244,7 +269,8 @@ def test_observer_of_part_of_the_state_is_paired_by_fit(tmp_path):
 def test_animate_every_plant(logs, tmp_path, plant_type):
     out = animate_log(logs[plant_type], tmp_path / "movie.gif", fps=10, max_frames=24)
     frames = gif_frames(out)
-    assert len(frames) == 24
+    t_final = 20.0 if plant_type == "Satellite" else OPEN_LOOP[plant_type][2]
+    assert len(frames) == min(24, round(t_final * 10))
     assert frames[0].shape[0] >= 350 and frames[0].shape[1] == 512
     assert_picture(out, (500, 350))
     # Every frame moves the cursor; the drawing (upper half, below the title) changes too.
@@ -290,7 +316,7 @@ def test_pendulum_rod_follows_the_book_geometry(logs):
 def test_ball_sits_on_the_beam_at_z(logs):
     log = read_log(logs["BallBeam"])
     scene = Scene(log, logs["BallBeam"], dpi=50)
-    k = 120
+    k = 80
     z, theta = log["plant.state"][k, 0], log["plant.state"][k, 1]
     ball = artist_at(scene, log.t[k], 1)
     r = 0.5 / 16

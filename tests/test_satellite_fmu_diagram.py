@@ -37,9 +37,16 @@ def test_fmu_diagram_is_the_flagship_with_the_fmu_as_plant():
     assert native_plant["type"] == "Satellite"
     assert plant == {"type": "FMU", "params": {
         "path": "../fmus/Satellite_fmi2.fmu",
-        # literal start values (not expressions): they must be the flagship's constants
-        "start_values": {name: native["parameters"][name] for name in ("Js", "Jp", "k", "b")}}}
+        # the same diagram parameters as the native plant, so `--set Js=...` moves both
+        "start_values": native_plant["params"]}}
     assert set(native_plant["params"]) == {"Js", "Jp", "k", "b"}
+
+
+def test_set_reaches_the_fmu_start_values():
+    from runner.diagram import load
+
+    d = load(WITH_FMU, overrides={"Js": 7.5})
+    assert d.blocks["satellite"].p["start_values"] == {"Js": 7.5, "Jp": 1.0, "k": 0.15, "b": 0.05}
 
 
 @pytest.mark.slow

@@ -1,4 +1,4 @@
-"""Open FMU files safely and extract each one once into a cache.
+"""FMU archives: safe opening, extraction once into a cache, platform binaries.
 
 An FMU is a zip archive. Before anything reads it, :func:`check_archive`
 rejects a file that is not a zip, a zip without ``modelDescription.xml``, and
@@ -145,3 +145,70 @@ def extract(path: str | os.PathLike, root: str | os.PathLike | None = None) -> P
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return target
+
+
+_LIB_EXTENSIONS = (".so", ".dll", ".dylib")
+
+
+def _entries(where: str | os.PathLike) -> list[str]:
+    """Archive entry names of an FMU file, or relative file names of an extracted FMU folder."""
+    if os.path.isdir(where):
+        names = []
+        for dirpath, _, files in os.walk(where):
+            for f in files:
+                names.append(Path(os.path.relpath(os.path.join(dirpath, f), where)).as_posix())
+        return names
+    with zipfile.ZipFile(where) as zf:
+        return zf.namelist()
+
+
+def binary_platforms(where: str | os.PathLike) -> list[str]:
+    """Folders under ``binaries/`` that hold a shared library, e.g. ``['linux64', 'win64']``."""
+    found = []
+    for name in _entries(where):
+        parts = PurePosixPath(name).parts
+        if len(parts) == 3 and parts[0] == "binaries" and parts[2].endswith(_LIB_EXTENSIONS):
+            if parts[1] not in found:
+                found.append(parts[1])
+    return sorted(found)
+
+
+def has_sources(where: str | os.PathLike) -> bool:
+    return any(n.startswith("sources/") and n.endswith((".c", ".cpp")) for n in _entries(where))
+
+
+def this_platform(model_description) -> str:
+    """The ``binaries/`` folder name this machine loads: FMI 1/2 ``linux64``, FMI 3 ``x86_64-linux``."""
+    import fmpy
+
+    return fmpy.platform_tuple if model_description.fmiMajorVersion >= 3 else fmpy.platform
+
+
+def check_platform(model_description, unzipdir_or_path: str | os.PathLike, label: str | None = None,
+                   interface: str | None = None) -> str | None:
+    """Why this machine cannot load the FMU's binary, or None if it can.
+
+    ``interface`` (``"cosimulation"`` / ``"model_exchange"``) names the
+    interface whose model identifier must have a binary; None accepts either.
+    The message reads ``FMU 'x.fmu' has no binary for linux64 (it has: win64)``.
+    """
+    import fmpy
+
+    label = label or Path(unzipdir_or_path).name
+    platform = this_platform(model_description)
+    md = model_description
+    wanted = {"cosimulation": [md.coSimulation], "model_exchange": [md.modelExchange],
+              None: [md.coSimulation, md.modelExchange]}[interface]
+    identifiers = [i.modelIdentifier for i in wanted if i is not None]
+    names = set(_entries(unzipdir_or_path))
+    for ident in identifiers:
+        if f"binaries/{platform}/{ident}{fmpy.sharedLibraryExtension}" in names:
+            return None
+    have = binary_platforms(unzipdir_or_path)
+    if platform in have:
+        libs = ", ".join(sorted(f"{ident}{fmpy.sharedLibraryExtension}" for ident in identifiers))
+        return (f"FMU '{label}' has binaries/{platform}/ but not the library it needs ({libs})")
+    listed = ", ".join(have) if have else "none"
+    if has_sources(unzipdir_or_path):
+        listed += "; C sources, not compiled"
+    return f"FMU '{label}' has no binary for {platform} (it has: {listed})"
