@@ -129,7 +129,7 @@ def cmd_validate(args) -> int:
 
 def cmd_run(args) -> int:
     from runner.engine import simulate
-    from runner.metrics import format_table, response_metrics
+    from runner.metrics import format_table, response_metrics, spec_failures
 
     diagram = _load(args)
     out = None
@@ -162,6 +162,10 @@ def cmd_run(args) -> int:
                                  _first(result.signals[r.effort]) if r.effort else None, r.limit)
                 for r in diagram.responses]
             print(format_table(metrics))
+            for r, m in zip(diagram.responses, metrics):
+                failures = spec_failures(m, r.tr, r.tolerance)
+                verdict = "meets its spec" if not failures else "misses its spec: " + "; ".join(failures)
+                print(f"{r.name}: {verdict}")
         else:
             print("(declare \"responses\" in the diagram for a response summary)")
         if out is not None:

@@ -13,6 +13,12 @@ segment's start to the new reference level, and gets:
 
 A reference that changes at more than ``MAX_SEGMENTS`` samples (a ramp, a
 sine) gets only the RMS and peak tracking error and the peak effort.
+
+A response meets its declared spec (:func:`spec_failures` lists what it
+misses) when every step segment ends within ``tolerance`` of its level
+(default ``DEFAULT_TOLERANCE`` of the step), the peak effort does not exceed
+``limit``, and, where a designed rise time ``tr`` is declared, every measured
+rise time is within ``TR_BAND`` (20 %) of it.
 """
 
 from __future__ import annotations
@@ -23,6 +29,8 @@ import numpy as np
 
 MAX_SEGMENTS = 50
 SETTLE_BAND = 0.02
+DEFAULT_TOLERANCE = 0.01
+TR_BAND = 0.2
 
 
 @dataclass
@@ -94,6 +102,24 @@ def response_metrics(name: str, t: np.ndarray, ref: np.ndarray, y: np.ndarray,
                 peak_effort=float(np.max(np.abs(effort[a:b]))) if effort is not None else None))
     return ResponseMetrics(name, segments, float(np.sqrt(np.mean(err ** 2))), float(np.max(np.abs(err))),
                            peak_effort, limit)
+
+
+def spec_failures(m: ResponseMetrics, tr: float | None = None, tolerance: float | None = None) -> list[str]:
+    """What ``m`` misses of its declared spec, one short phrase each (empty: met)."""
+    failures = []
+    for s in m.segments:
+        step = abs(s.target - s.start)
+        if s.rise_time is None and s.overshoot is None:
+            continue
+        allowed = tolerance if tolerance is not None else DEFAULT_TOLERANCE * step
+        if abs(s.final_error) > allowed:
+            failures.append(f"error {abs(s.final_error):.3g} > {allowed:.3g} at t = {s.t_end:g} s")
+        if tr is not None and (s.rise_time is None or abs(s.rise_time - tr) > TR_BAND * tr):
+            rise = "none" if s.rise_time is None else f"{s.rise_time:.3g} s"
+            failures.append(f"rise time {rise} not within {TR_BAND:.0%} of tr = {tr:g} s (t = {s.t_start:g} s)")
+    if m.limit is not None and m.peak_effort is not None and m.peak_effort > m.limit * (1 + 1e-9):
+        failures.append(f"peak effort {m.peak_effort:.3g} > limit {m.limit:g}")
+    return failures
 
 
 def format_table(metrics: list[ResponseMetrics]) -> str:

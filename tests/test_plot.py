@@ -421,20 +421,25 @@ def test_plot_error_is_a_value_error(tmp_path):
         plot_log(tmp_path / "none.mcap")
 
 
+# What the `runner` console script runs. (``python -m runner.cli`` would load the CLI module
+# twice, as __main__ and as runner.cli, and the InputError raised by runner.plot_cli would
+# then not be the class main() catches.)
+RUNNER = [sys.executable, "-c", "import sys; from runner.cli import main; sys.exit(main())"]
+
+
 @pytest.mark.slow
 def test_runner_plot_and_animate_commands(logs, tmp_path):
-    """The installed ``runner`` command (passes once cli.py registers the plot commands)."""
-    plot = subprocess.run([sys.executable, "-m", "runner.cli", "plot", str(logs["Satellite"]),
-                           "-o", str(tmp_path / "p.png")], capture_output=True, text=True, timeout=120)
+    """The ``runner`` command line (passes once cli.py registers the plot commands)."""
+    plot = subprocess.run(RUNNER + ["plot", str(logs["Satellite"]), "-o", str(tmp_path / "p.png")],
+                          capture_output=True, text=True, timeout=120)
     assert plot.returncode == 0, plot.stderr
     assert plot.stdout.strip() == str(tmp_path / "p.png")
     assert_picture(tmp_path / "p.png")
-    anim = subprocess.run([sys.executable, "-m", "runner.cli", "animate", str(logs["Satellite"]),
-                           "-o", str(tmp_path / "m.gif"), "--max-frames", "30"],
-                          capture_output=True, text=True, timeout=120)
+    anim = subprocess.run(RUNNER + ["animate", str(logs["Satellite"]), "-o", str(tmp_path / "m.gif"),
+                                    "--max-frames", "30"], capture_output=True, text=True, timeout=120)
     assert anim.returncode == 0, anim.stderr
     assert len(gif_frames(tmp_path / "m.gif")) == 30
-    missing = subprocess.run([sys.executable, "-m", "runner.cli", "plot", str(tmp_path / "none.mcap")],
+    missing = subprocess.run(RUNNER + ["plot", str(tmp_path / "none.mcap")],
                              capture_output=True, text=True, timeout=120)
     assert missing.returncode == 2
     assert missing.stderr == f"error: {tmp_path / 'none.mcap'}: no such file\n"
