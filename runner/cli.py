@@ -12,11 +12,11 @@ import sys
 import time
 from pathlib import Path
 
+from runner.errors import InputError
+
 EXIT_OK, EXIT_SIM, EXIT_INPUT, EXIT_INTERRUPT = 0, 1, 2, 130
 
-
-class InputError(Exception):
-    """A bad command-line input (missing file, bad option value): exit code 2."""
+__all__ = ["main", "InputError", "ProgressBar"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -93,6 +93,9 @@ def build_parser() -> argparse.ArgumentParser:
     info.set_defaults(handler=cmd_info)
 
     _add_fmu_commands(sub, common)
+    from runner.plot_cli import add_plot_commands
+
+    add_plot_commands(sub, common)
     return parser
 
 

@@ -36,3 +36,7 @@ class SimulationError(Exception):
         self.port = port
         self.t = t
         self.step = step
+
+
+class InputError(Exception):
+    """A bad command-line input (missing file, bad option value): exit code 2."""
