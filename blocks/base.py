@@ -59,6 +59,18 @@ class StepError(RuntimeError):
     """
 
 
+class NotCompiled(Exception):
+    """Raised by a block's ``emit`` when this instance has no compiled form.
+
+    The compiled step then runs the block through its numpy methods.
+    """
+
+
+def component(names: list[str], j: int) -> str:
+    """Component ``j`` of a signal in the compiled step (a width-1 signal broadcasts)."""
+    return names[0] if len(names) == 1 else names[j]
+
+
 @dataclass(frozen=True)
 class Param:
     """Declaration of one block parameter.

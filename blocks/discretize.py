@@ -78,6 +78,16 @@ class DiscreteSS:
     def next_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
         return x @ self.A.T + u @ self.B.T
 
+    def emit(self, g, x: list[str], u: list[str], y: list[str]) -> None:
+        """Compiled-step lines: ``y = C x + D u`` (output), ``x = A x + B u`` (update)."""
+        for yi, c, d in zip(y, self.C, self.D):
+            g.output(f"{yi} = ({g.dot(c, x)}) + ({g.dot(d, u)})" if self.feedthrough else f"{yi} = {g.dot(c, x)}")
+        new = [g.temp() for _ in x]
+        for ni, a, b in zip(new, self.A, self.B):
+            g.update(f"{ni} = ({g.dot(a, x)}) + ({g.dot(b, u)})")
+        for xi, ni in zip(x, new):
+            g.update(f"{xi} = {ni}")
+
     def state_from_continuous(self, x0: np.ndarray) -> np.ndarray:
         """Discrete state whose zero-input output sequence starts at ``C_c x0``."""
         return x0 @ self.E.T

@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param, as_batch
+from blocks.base import REQUIRED, BlockError, DiscreteBlock, NotCompiled, Param, as_batch, component
 from blocks.discretize import METHODS, DiscreteSS, discretize, tf_realization
 
 _METHOD = Param("tustin", "", "discretization method: " + ", ".join(METHODS), kind="str", choices=METHODS)
@@ -151,6 +151,23 @@ class Integrator(DiscreteBlock):
         if self.p["reset"]:
             self._reset_prev = self._reset_now
 
+    def emit(self, g) -> None:
+        if self.p["reset"]:
+            raise NotCompiled("Integrator with a reset input")
+        method, h = self.p["method"], self.Ts
+        for j, yj in enumerate(g.y[0]):
+            uj = component(g.u[0], j)
+            I, up = g.state(self._I[0, j]), g.state(self._u_prev[0, j])
+            if method == "trapezoidal":
+                expr = f"{I} + {g.const(h / 2)}*({uj} + {up})"
+            elif method == "backward_euler":
+                expr = f"{I} + {g.const(h)}*{uj}"
+            else:
+                expr = f"{I} + {g.const(h)}*{up}"
+            g.output(f"{yj} = min(max({expr}, {g.const(self._lower[j])}), {g.const(self._upper[j])})")
+            g.update(f"{I} = {yj}")
+            g.update(f"{up} = {uj}")
+
 
 class DirtyDerivative(DiscreteBlock):
     r"""Band-limited derivative ``s/(sigma s + 1)``, Tustin-discretized as in the book.
@@ -207,6 +224,14 @@ class DirtyDerivative(DiscreteBlock):
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self._y = self._y_new
         self._u_prev = np.broadcast_to(u[0], self._y.shape).copy()
+
+    def emit(self, g) -> None:
+        for j, yj in enumerate(g.y[0]):
+            uj = component(g.u[0], j)
+            y_prev, u_prev = g.state(self._y[0, j]), g.state(self._u_prev[0, j])
+            g.output(f"{yj} = {g.const(self.beta)} * {y_prev} + {g.const(self.gain)} * ({uj} - {u_prev})")
+            g.update(f"{y_prev} = {yj}")
+            g.update(f"{u_prev} = {uj}")
 
 
 class TransferFunction(DiscreteBlock):
@@ -310,6 +335,11 @@ class TransferFunction(DiscreteBlock):
 
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self.x = self.sys.next_state(self.x, u[0][..., None])
+
+    def emit(self, g) -> None:
+        for c, yc in enumerate(g.y[0]):
+            uc = component(g.u[0], c)
+            self.sys.emit(g, [g.state(v) for v in self.x[0, c]], [uc], [yc])
 
 
 class Prefilter(TransferFunction):
@@ -440,6 +470,9 @@ class StateSpace(DiscreteBlock):
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self.x = self.sys.next_state(self.x, u[0])
 
+    def emit(self, g) -> None:
+        self.sys.emit(g, [g.state(v) for v in self.x[0]], g.u[0], g.y[0])
+
 
 class UnitDelay(DiscreteBlock):
     r"""One-sample delay ``y[k] = u[k-1]``, ``y[0] = x0``; no feedthrough.
@@ -476,6 +509,12 @@ class UnitDelay(DiscreteBlock):
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self._x = np.broadcast_to(u[0], self._x.shape).copy()
 
+    def emit(self, g) -> None:
+        for j, yj in enumerate(g.y[0]):
+            x = g.state(self._x[0, j])
+            g.output(f"{yj} = {x}")
+            g.update(f"{x} = {component(g.u[0], j)}")
+
 
 class ZeroOrderHold(DiscreteBlock):
     r"""Sample and hold: ``y = u`` at the block's sample hits, held in between.
@@ -501,3 +540,7 @@ class ZeroOrderHold(DiscreteBlock):
 
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
         return (u[0].copy(),)
+
+    def emit(self, g) -> None:
+        for j, yj in enumerate(g.y[0]):
+            g.output(f"{yj} = {component(g.u[0], j)}")

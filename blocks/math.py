@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param
+from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param, component
 from blocks.sources import common_width
 
 
@@ -107,6 +107,16 @@ class Gain(FunctionBlock):
             return (u[0] @ self._K.T,)
         return (u[0] * self._K,)
 
+    def emit(self, g) -> None:
+        (u,), (y,) = g.u, g.y
+        if self._mode == "matrix":
+            for yi, row in zip(y, self._K):
+                g.output(f"{yi} = {g.dot(row, u)}")
+            return
+        K = np.broadcast_to(self._K, (len(y),))
+        for j, yj in enumerate(y):
+            g.output(f"{yj} = {component(u, j)} * {g.const(K[j])}")
+
 
 class Sum(FunctionBlock):
     """A sum of signed inputs.
@@ -143,6 +153,13 @@ class Sum(FunctionBlock):
         for s, ui in zip(self._signs[1:], u[1:]):
             y = y + ui if s > 0 else y - ui
         return (y,)
+
+    def emit(self, g) -> None:
+        for j, yj in enumerate(g.y[0]):
+            terms = f"{g.const(self._signs[0])}*{component(g.u[0], j)}"
+            for s, ui in zip(self._signs[1:], g.u[1:]):
+                terms += f" {'+' if s > 0 else '-'} {component(ui, j)}"
+            g.output(f"{yj} = {terms}")
 
 
 class Product(FunctionBlock):
@@ -238,6 +255,13 @@ class Saturation(_Bounded, FunctionBlock):
 
     def output(self, t, u):
         return (np.clip(u[0], self.p["lower"], self.p["upper"]),)
+
+    def emit(self, g) -> None:
+        (u,), (y,) = g.u, g.y
+        lower = np.broadcast_to(self.p["lower"], (len(y),))
+        upper = np.broadcast_to(self.p["upper"], (len(y),))
+        for j, yj in enumerate(y):
+            g.output(f"{yj} = min(max({component(u, j)}, {g.const(lower[j])}), {g.const(upper[j])})")
 
 
 class DeadZone(_Bounded, FunctionBlock):

@@ -71,9 +71,15 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--t-final", type=float, help="simulated time [s], overriding the diagram's t_final")
     run.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                      help="override a diagram parameter (JSON value or expression); repeatable")
+    run.add_argument("--set-block", action="append", default=[], metavar="BLOCK.PARAM=VALUE",
+                     help="override one block's parameter (JSON value or expression over the diagram "
+                          "parameters), e.g. satellite.Js=4.5; repeatable")
     run.add_argument("--seed", type=int, help="seed of noise and parameter draws (overrides the diagram's)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     run.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
+    run.add_argument("--engine", choices=("auto", "compiled", "interpreted"), default="auto",
+                     help="step loop: compiled (generated float code, one sample), interpreted (numpy "
+                          "blocks), auto (compiled where every block supports it; default)")
     run.add_argument("--allow-user-blocks", action="store_true",
                      help="allow block types given as 'module:Class' (runs that Python code)")
     run.set_defaults(handler=cmd_run)
@@ -81,6 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     val = sub.add_parser("validate", parents=[common], help="check a diagram without running it")
     val.add_argument("diagram")
     val.add_argument("--set", action="append", default=[], metavar="NAME=VALUE")
+    val.add_argument("--set-block", action="append", default=[], metavar="BLOCK.PARAM=VALUE")
     val.add_argument("--allow-user-blocks", action="store_true")
     val.set_defaults(handler=cmd_validate)
 
@@ -96,6 +103,9 @@ def build_parser() -> argparse.ArgumentParser:
     from runner.plot_cli import add_plot_commands
 
     add_plot_commands(sub, common)
+    from runner.sweep_cli import add_sweep_command
+
+    add_sweep_command(sub, common)
     return parser
 
 
@@ -115,10 +125,11 @@ def _overrides(items: list[str]) -> dict:
 
 
 def _load(args):
-    from runner.diagram import load
+    from runner.diagram import load, parse_block_override
 
     return load(args.diagram, overrides=_overrides(args.set), t_final=getattr(args, "t_final", None),
-                seed=getattr(args, "seed", None), allow_user_blocks=args.allow_user_blocks)
+                seed=getattr(args, "seed", None), allow_user_blocks=args.allow_user_blocks,
+                block_overrides=dict(parse_block_override(item) for item in args.set_block))
 
 
 def cmd_validate(args) -> int:
@@ -145,7 +156,8 @@ def cmd_run(args) -> int:
     start = time.perf_counter()
     try:
         result = simulate(diagram, log_path=out, record=record, progress=bar, progress_every=max(diagram.n_steps // 200, 1),
-                          metadata={"overrides": ";".join(args.set)})
+                          metadata={"overrides": ";".join(args.set),
+                                                "block_overrides": ";".join(args.set_block)}, engine=args.engine)
     finally:
         if bar is not None:
             bar.close()
@@ -157,7 +169,7 @@ def cmd_run(args) -> int:
     if not args.quiet:
         us = elapsed / max(result.steps, 1) * 1e6
         print(f"{diagram.name}: {result.steps} steps of {diagram.Ts:g} s to t = {result.t[-1]:g} s "
-              f"in {elapsed:.2f} s ({us:.1f} us/step)")
+              f"in {elapsed:.2f} s ({us:.1f} us/step, {result.engine} engine)")
         if diagram.responses:
             metrics = [
                 response_metrics(r.name, result.t, _first(result.signals[r.reference]),

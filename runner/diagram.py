@@ -83,9 +83,25 @@ def parse_override(text: str) -> tuple[str, Any]:
         return name, value.strip()
 
 
+def parse_block_override(text: str) -> tuple[tuple[str, str], Any]:
+    """``BLOCK.PARAM=VALUE`` from ``--set-block``: ``((block, param), value)``, VALUE as in ``--set``."""
+    name, value = parse_override(text)
+    block_id, dot, param = name.partition(".")
+    if not dot or not block_id or not param:
+        raise DiagramError([Problem("--set-block", "", f"expected BLOCK.PARAM=VALUE, got {text!r}")])
+    return (block_id, param), value
+
+
 def load(path: str | Path, *, overrides: dict[str, Any] | None = None, t_final: float | None = None,
-         seed: int | None = None, allow_user_blocks: bool = False) -> Diagram:
-    """Read, validate and schedule the diagram at ``path``; raise DiagramError with every problem."""
+         seed: int | None = None, allow_user_blocks: bool = False,
+         block_overrides: dict[tuple[str, str], Any] | None = None) -> Diagram:
+    """Read, validate and schedule the diagram at ``path``; raise DiagramError with every problem.
+
+    ``overrides`` replace diagram parameters (``--set``); ``block_overrides``
+    replace one block's parameter, ``{(block, param): value}`` (``--set-block``),
+    a value written as in the file's ``params`` (a number, or an expression
+    over the diagram parameters).
+    """
     path = Path(path)
     file = str(path)
     try:
@@ -98,16 +114,19 @@ def load(path: str | Path, *, overrides: dict[str, Any] | None = None, t_final: 
         doc = json.loads(text)
     except json.JSONDecodeError as exc:
         raise DiagramError([Problem(file, "", f"invalid JSON at line {exc.lineno}:{exc.colno}: {exc.msg}")]) from None
-    return _Loader(file, path, text, doc, overrides or {}, allow_user_blocks).build(t_final, seed)
+    return _Loader(file, path, text, doc, overrides or {}, allow_user_blocks,
+                   block_overrides or {}).build(t_final, seed)
 
 
 class _Loader:
-    def __init__(self, file: str, path: Path, text: str, doc: Any, overrides: dict[str, Any], allow_user: bool):
+    def __init__(self, file: str, path: Path, text: str, doc: Any, overrides: dict[str, Any], allow_user: bool,
+                 block_overrides: dict[tuple[str, str], Any]):
         self.file = file
         self.path = path
         self.text = text
         self.doc = doc
         self.overrides = overrides
+        self.block_overrides = block_overrides
         self.allow_user = allow_user
         self.problems: list[Problem] = []
         # Diagram parameters that failed (and those using them): block parameters
@@ -192,6 +211,11 @@ class _Loader:
         blocks: dict[str, Block] = {}
         types: dict[str, str] = {}
         rate: dict[str, int] = {}
+        for block_id, param in self.block_overrides:
+            if block_id not in self.doc["blocks"]:
+                close = difflib.get_close_matches(block_id, self.doc["blocks"], n=3)
+                hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else ""
+                self.problem("$.blocks", f"--set-block {block_id}.{param}: the diagram has no block '{block_id}'{hint}")
         for block_id, spec in self.doc["blocks"].items():
             where = f"$.blocks.{block_id}"
             try:
@@ -200,7 +224,9 @@ class _Loader:
                 self.problem(f"{where}.type", f"block '{block_id}': {exc}")
                 continue
             factor = self.sample_factor(block_id, spec, Ts)
-            params = self.block_params(block_id, cls, spec.get("params", {}), values)
+            raw = {**spec.get("params", {}),
+                   **{param: v for (b, param), v in self.block_overrides.items() if b == block_id}}
+            params = self.block_params(block_id, cls, raw, values)
             if params is None or factor is None:
                 continue
             try:

@@ -110,13 +110,16 @@ Sink = Callable[[int, float, np.ndarray], None]
 
 
 def step_loop(plan: Plan, sink: Sink | None = None, progress: Callable[[int], None] | None = None,
-              progress_every: int = 0) -> int:
+              progress_every: int = 0, check_finite: bool = True) -> int:
     """Run every step of ``plan``; return the number of samples taken (n_steps + 1).
 
     ``sink(k, t, S)`` receives the buffer after the outputs of step k (log,
     recording); ``progress(k)`` is called every ``progress_every`` steps.
     Raises SimulationError naming block, port and time on a non-finite signal
     or a failing block. Does not finalize the blocks (the caller does).
+    ``check_finite=False`` skips the non-finite check and lets NaN/inf ride
+    in their batch rows: a sweep marks those rows failed (from its sink)
+    instead of stopping every row of the batch.
     """
     Ts = plan.Ts
     n = plan.n_steps
@@ -135,7 +138,7 @@ def step_loop(plan: Plan, sink: Sink | None = None, progress: Callable[[int], No
                     for v, value in zip(ys, blk.output(t, u)):
                         v[...] = value
             blk = None
-            if not np.isfinite(S.sum()):
+            if check_finite and not np.isfinite(S.sum()):
                 bad = _non_finite_port(plan)
                 if bad is not None:
                     if sink is not None:
@@ -172,6 +175,71 @@ def _non_finite_port(plan: Plan) -> Port | None:
     return None
 
 
+def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable[[int], None] | None = None) -> int:
+    """:func:`step_loop` through a compiled step (:mod:`runner.compile`), same contract.
+
+    Runs in chunks so the sink (log, recording) sees every step taken, also
+    when a non-finite signal or Ctrl-C stops the run inside a chunk.
+    """
+    from runner.compile import CHUNK_STEPS, NonFinite
+
+    n = plan.n_steps + 1
+    Ts = plan.Ts
+    rows: list | None = [] if sink is not None else None
+
+    def feed(k0: int) -> None:
+        if rows:
+            R = np.asarray(rows, dtype=float).reshape(len(rows), -1)
+            for i in range(len(R)):
+                sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
+            plan.S[0] = R[-1]
+            rows.clear()
+
+    k = 0
+    while k < n:
+        k1 = min(k + CHUNK_STEPS, n)
+        try:
+            step.run(k, k1, rows)
+        except NonFinite as exc:
+            feed(k)
+            plan.S[0] = step.state[:plan.S.shape[1]]
+            bad = _non_finite_port(plan) or next(iter(plan.offsets))
+            t = exc.k * Ts
+            raise SimulationError(
+                f"non-finite value in '{bad[0]}.{bad[1]}' ({plan.diagram.types[bad[0]]}) at "
+                f"t = {t:.6g} s (step {exc.k})", block=bad[0], port=bad[1], t=t, step=exc.k) from None
+        except BaseException:
+            feed(k)
+            raise
+        feed(k)
+        if progress is not None:
+            progress(k1 - 1)
+        k = k1
+    return n
+
+
+ENGINES = ("auto", "compiled", "interpreted")
+
+
+def choose_step(plan: Plan, engine: str):
+    """The compiled step for ``plan``, or None to interpret.
+
+    ``auto`` compiles a batch-1 plan whose every block has a compiled form;
+    ``compiled`` compiles any batch-1 plan (blocks without a compiled form run
+    their numpy methods inside it); ``interpreted`` never compiles.
+    """
+    if engine not in ENGINES:
+        raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
+    if engine == "interpreted" or plan.batch != 1:
+        if engine == "compiled":
+            raise ValueError("the compiled step runs one sample (batch 1)")
+        return None
+    from runner.compile import compile_step
+
+    step = compile_step(plan)
+    return None if engine == "auto" and step.fallback else step
+
+
 @dataclass
 class RunResult:
     """What a run produced: sample times and the recorded signals (batch x width per port)."""
@@ -181,12 +249,17 @@ class RunResult:
     steps: int
     status: str
     error: SimulationError | None = None
+    engine: str = "interpreted"
 
 
 def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = None, batch: int = 1,
              progress: Callable[[int], None] | None = None, progress_every: int = 0,
-             metadata: dict[str, str] | None = None) -> RunResult:
+             metadata: dict[str, str] | None = None, engine: str = "auto") -> RunResult:
     """Compile and run ``diagram``, log to MCAP at ``log_path`` (if given), record ``record`` ports.
+
+    ``engine`` picks the step loop (:func:`choose_step`): both give the same
+    results (to rounding); the compiled one is many times faster for a
+    single run.
 
     A SimulationError is returned in the result (status "error") with the log
     finalized up to the failing step; KeyboardInterrupt finalizes the log as
@@ -195,6 +268,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
     record = list(dict.fromkeys(record or []))
     plan = compile_plan(diagram, batch)
     try:
+        step = choose_step(plan, engine)
         n = plan.n_steps + 1
         rec_cols = plan.columns(record)
         rec = np.full((n, batch, len(rec_cols)), np.nan)
@@ -211,8 +285,12 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
 
         status, error = "ok", None
         try:
-            step_loop(plan, sink if (record or log is not None) else None, progress, progress_every)
-            if not (record or log is not None):
+            active = sink if (record or log is not None) else None
+            if step is None:
+                step_loop(plan, active, progress, progress_every)
+            else:
+                compiled_loop(plan, step, active, progress)
+            if active is None:
                 taken = n
         except SimulationError as exc:
             status, error = "error", exc
@@ -235,7 +313,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         signals[port] = rec[:taken, :, col:col + w]
         col += w
     t = np.arange(taken) * diagram.Ts
-    return RunResult(t, signals, taken, status, error)
+    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else "compiled")
 
 
 def _open_log(plan: Plan, path, metadata: dict[str, str] | None):

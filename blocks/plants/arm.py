@@ -61,10 +61,9 @@ class Arm(base.Plant):
     positive = ("m", "l")
     nonnegative = ("b",)
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         m, l, b, g = v["m"], v["l"], v["b"], v["g"]
-        theta, thetadot = x[:, 0], x[:, 1]
-        tau = u[0][:, 0]
-        thetaddot = 3 / (m * l**2) * (tau - b * thetadot - m * g * l / 2 * np.cos(theta))
-        return base.columns(thetadot, thetaddot)
+        theta, thetadot = x
+        (tau,) = u
+        thetaddot = 3 / (m * l**2) * (tau - b * thetadot - m * g * l / 2 * xp.cos(theta))
+        return thetadot, thetaddot

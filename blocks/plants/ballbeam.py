@@ -71,14 +71,13 @@ class BallBeam(base.Plant):
     uncertain = ("m1", "m2", "l")
     positive = ("m1", "m2", "l")
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         m1, m2, l, g = v["m1"], v["m2"], v["l"], v["g"]
-        z, theta, zdot, thetadot = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        F = u[0][:, 0]
-        c = np.cos(theta)
-        zddot = z * thetadot**2 - g * np.sin(theta)
+        z, theta, zdot, thetadot = x
+        (F,) = u
+        c = xp.cos(theta)
+        zddot = z * thetadot**2 - g * xp.sin(theta)
         thetaddot = (F * l * c - 2 * m1 * z * zdot * thetadot - m1 * g * z * c - m2 * g * l / 2 * c) / (
             m2 * l**2 / 3 + m1 * z**2
         )
-        return base.columns(zdot, thetadot, zddot, thetaddot)
+        return zdot, thetadot, zddot, thetaddot

@@ -2,14 +2,17 @@
 
 A plant declares its physical constants in ``parameters`` (with units and a
 one-line description), names its states, inputs and measured outputs, and
-implements :meth:`~blocks.base.ContinuousBlock.derivative` from the per-row
-constants in ``self.values``. The base class checks the constants, draws the
+writes its equations of motion once, in :meth:`Plant.equations`, over state
+and input components and the constants; the same code runs on numpy columns
+(the engine, batched) and on floats (the compiled step). The base class checks the constants, draws the
 uncertain ones (the book's ``alpha`` uncertainty), sets the initial state and
 declares the ports.
 """
 
 from __future__ import annotations
 
+import math
+from types import SimpleNamespace
 from typing import ClassVar
 
 import numpy as np
@@ -66,6 +69,32 @@ class Plant(ContinuousBlock):
 
     values: dict[str, np.ndarray]
 
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
+        """The state derivative as a tuple of components.
+
+        ``x`` and ``u`` are tuples of state and input components, ``v`` the
+        constants by name; all are numpy arrays over the batch (``xp`` =
+        :data:`ARRAYS`) or floats (``xp`` = :data:`SCALARS`).
+        """
+        raise NotImplementedError(f"{type(self).__name__} does not implement equations()")
+
+    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
+        return columns(*self.equations(ARRAYS, t, tuple(x.T), tuple(ui[:, 0] for ui in u), self.values))
+
+    def emit(self, g) -> None:
+        """Compiled step: outputs copy states; the update is RK4 over :meth:`equations` in floats."""
+        x = [g.state(v) for v in self.x[0]]
+        for port, i in zip(g.y, self._out_index):
+            g.output(f"{port[0]} = {x[i]}")
+        for name, xi in zip(g.y[-1], x):
+            g.output(f"{name} = {xi}")
+        v = {name: float(values[0]) for name, values in self.values.items()}
+
+        def rhs(t, xs, us):
+            return self.equations(SCALARS, t, xs, us, v)
+
+        g.rk4(rhs, x, [port[0] for port in g.u], self.p["substeps"])
+
     def setup(self) -> None:
         self._check_parameters()
         for name, unit, description in self.inputs:
@@ -113,6 +142,11 @@ class Plant(ContinuousBlock):
         x = self.x
         # Views suffice: the engine copies outputs into its signal buffer.
         return tuple(x[:, i : i + 1] for i in self._out_index) + (x,)
+
+
+#: The math the equations use, on numpy arrays and on floats.
+ARRAYS = SimpleNamespace(sin=np.sin, cos=np.cos, clip=np.clip)
+SCALARS = SimpleNamespace(sin=math.sin, cos=math.cos, clip=lambda v, lo, hi: min(max(v, lo), hi))
 
 
 def columns(*cols: np.ndarray) -> np.ndarray:

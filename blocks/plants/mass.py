@@ -58,9 +58,8 @@ class MassSpringDamper(base.Plant):
     positive = ("m",)
     nonnegative = ("k", "b")
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
-        z, zdot = x[:, 0], x[:, 1]
-        F = u[0][:, 0]
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
+        z, zdot = x
+        (F,) = u
         zddot = (F - v["b"] * zdot - v["k"] * z) / v["m"]
-        return base.columns(zdot, zddot)
+        return zdot, zddot

@@ -74,12 +74,11 @@ class Pendulum(base.Plant):
     positive = ("m1", "m2", "l")
     nonnegative = ("b",)
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         m1, m2, l, b, g = v["m1"], v["m2"], v["l"], v["b"], v["g"]
-        theta, zdot, thetadot = x[:, 1], x[:, 2], x[:, 3]
-        F = u[0][:, 0]
-        s, c = np.sin(theta), np.cos(theta)
+        _, theta, zdot, thetadot = x
+        (F,) = u
+        s, c = xp.sin(theta), xp.cos(theta)
         M11 = m1 + m2
         M12 = m1 * l / 2 * c
         M22 = m1 * l**2 / 4
@@ -88,4 +87,4 @@ class Pendulum(base.Plant):
         det = M11 * M22 - M12**2
         zddot = (M22 * r1 - M12 * r2) / det
         thetaddot = (M11 * r2 - M12 * r1) / det
-        return base.columns(zdot, thetadot, zddot, thetaddot)
+        return zdot, thetadot, zddot, thetaddot

@@ -65,12 +65,11 @@ class Satellite(base.Plant):
     positive = ("Js", "Jp")
     nonnegative = ("k", "b")
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         Js, Jp, k, b = v["Js"], v["Jp"], v["k"], v["b"]
-        theta, phi, thetadot, phidot = x[:, 0], x[:, 1], x[:, 2], x[:, 3]
-        tau = u[0][:, 0]
+        theta, phi, thetadot, phidot = x
+        (tau,) = u
         coupling = b * (thetadot - phidot) + k * (theta - phi)
         thetaddot = (tau - coupling) / Js
         phiddot = coupling / Jp
-        return base.columns(thetadot, phidot, thetaddot, phiddot)
+        return thetadot, phidot, thetaddot, phiddot

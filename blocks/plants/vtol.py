@@ -96,17 +96,16 @@ class VTOL(base.Plant):
             raise BlockError(f"parameter 'f_max' must be positive, got {f_max:g}", param="f_max")
         super().setup()
 
-    def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        v = self.values
+    def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         mc, Jc, mr, d, mu, g = v["mc"], v["Jc"], v["mr"], v["d"], v["mu"], v["g"]
-        theta, zdot, hdot, thetadot = x[:, 2], x[:, 3], x[:, 4], x[:, 5]
-        fr, fl = u[0][:, 0], u[1][:, 0]
+        _, _, theta, zdot, hdot, thetadot = x
+        fr, fl = u
         if self.p["saturate"]:
-            fr = np.clip(fr, 0.0, self.p["f_max"])
-            fl = np.clip(fl, 0.0, self.p["f_max"])
+            fr = xp.clip(fr, 0.0, self.p["f_max"])
+            fl = xp.clip(fl, 0.0, self.p["f_max"])
         mass = mc + 2 * mr
         F = fr + fl
-        zddot = (-F * np.sin(theta) - mu * zdot) / mass
-        hddot = -g + F * np.cos(theta) / mass
+        zddot = (-F * xp.sin(theta) - mu * zdot) / mass
+        hddot = -g + F * xp.cos(theta) / mass
         thetaddot = d * (fr - fl) / (Jc + 2 * mr * d**2)
-        return base.columns(zdot, hdot, thetadot, zddot, hddot, thetaddot)
+        return zdot, hdot, thetadot, zddot, hddot, thetaddot
