@@ -258,7 +258,9 @@ def compile_step(plan: Plan) -> CompiledStep:
     values = [float(v) for v in plan.S[0]] + gen.state_values
     unpack = ", ".join(persistent) + ("," if len(persistent) == 1 else "")
     row = "(" + "".join(f"{s}, " for s in signals) + ")"
-    check = " + ".join(signals) if signals else "0.0"
+    # 0*x is 0 for every finite x and NaN for NaN or infinity: exact, and
+    # cannot overflow the way a plain sum of large finite values can.
+    check = " + ".join(f"0.0*{s}" for s in signals) if signals else "0.0"
     body = [
         "def _chunk(k0, k1, st, rows):",
         f"    {unpack} = st",
@@ -269,7 +271,7 @@ def compile_step(plan: Plan) -> CompiledStep:
         "        if rows is not None:",
         f"            rows.append({row})",
         f"        _c = {check}",
-        "        if _c - _c != 0.0:",
+        "        if _c != 0.0:",
         f"            st[:] = [{', '.join(persistent)}]",
         "            raise _NonFinite(k)",
         f"        if k == {d.n_steps}:",

@@ -203,7 +203,7 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
         except NonFinite as exc:
             feed(k)
             plan.S[0] = step.state[:plan.S.shape[1]]
-            bad = _non_finite_port(plan) or next(iter(plan.offsets))
+            bad = _non_finite_port(plan)
             t = exc.k * Ts
             raise SimulationError(
                 f"non-finite value in '{bad[0]}.{bad[1]}' ({plan.diagram.types[bad[0]]}) at "
