@@ -29,12 +29,7 @@ def library() -> dict[str, type[Block]]:
     """Every library block type, by name."""
     types: dict[str, type[Block]] = {}
     for module_name in BLOCK_MODULES:
-        try:  # TEMP-INTEGRATION: modules still being written
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as exc:
-            if exc.name == module_name:
-                continue
-            raise
+        module = importlib.import_module(module_name)
         for _, cls in inspect.getmembers(module, inspect.isclass):
             if (issubclass(cls, Block) and cls.__module__ == module_name
                     and not inspect.isabstract(cls) and not getattr(cls, "abstract", False)

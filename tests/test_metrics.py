@@ -1,0 +1,73 @@
+"""Response metrics against closed forms of a second-order step response."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from scipy.optimize import brentq
+
+from runner.metrics import format_table, response_metrics, segment_starts, spec_failures, step_metrics
+
+
+def second_order(t, zeta, wn):
+    wd = wn * math.sqrt(1 - zeta**2)
+    return 1 - np.exp(-zeta * wn * t) * (np.cos(wd * t) + zeta / math.sqrt(1 - zeta**2) * np.sin(wd * t))
+
+
+@pytest.mark.parametrize("zeta, wn", [(0.3, 2.0), (0.5, 1.0), (0.707, 2.2), (0.9, 0.22)])
+def test_step_metrics_match_closed_forms(zeta, wn):
+    dt = 1e-3 / wn
+    t = np.arange(0, 40 / (zeta * wn), dt)
+    y = second_order(t, zeta, wn)
+    rise, overshoot, settling = step_metrics(t, y, 0.0, 1.0)
+    t10 = brentq(lambda s: second_order(np.array(s), zeta, wn) - 0.1, 0, math.pi / wn)
+    t90 = brentq(lambda s: second_order(np.array(s), zeta, wn) - 0.9, 0, math.pi / (wn * math.sqrt(1 - zeta**2)))
+    assert rise == pytest.approx(t90 - t10, abs=2 * dt)
+    assert overshoot == pytest.approx(100 * math.exp(-zeta * math.pi / math.sqrt(1 - zeta**2)), abs=1e-3)
+    # settling: the last crossing of the 2 % band, found on a 10x finer grid
+    fine = np.arange(0, t[-1], dt / 10)
+    outside = np.flatnonzero(np.abs(second_order(fine, zeta, wn) - 1) > 0.02)
+    assert settling == pytest.approx(fine[outside[-1]], abs=2 * dt)
+
+
+def test_step_down_and_offset_levels():
+    t = np.linspace(0, 20, 20001)
+    y = 3 - 2 * second_order(t, 0.5, 1.0)  # from 3 down to 1
+    rise, overshoot, _ = step_metrics(t, y, 3.0, 1.0)
+    ref_rise, ref_over, _ = step_metrics(t, second_order(t, 0.5, 1.0), 0.0, 1.0)
+    assert rise == pytest.approx(ref_rise, abs=1e-12)
+    assert overshoot == pytest.approx(ref_over, abs=1e-9)
+
+
+def test_square_wave_segments_and_final_errors():
+    Ts = 0.01
+    k = np.arange(20001)
+    t = k * Ts
+    ref = np.where((k // 5000) % 2 == 0, 1.0, 0.0)
+    assert segment_starts(ref).tolist() == [0, 5000, 10000, 15000, 20000]
+    # a first-order follower of the reference
+    y = np.zeros_like(ref)
+    for i in range(1, len(k)):
+        y[i] = y[i - 1] + Ts * (ref[i - 1] - y[i - 1])
+    m = response_metrics("y", t, ref, y, effort=ref - y, limit=1.0)
+    assert len(m.segments) == 4  # the one-sample segment at t = 200 s is skipped
+    for seg in m.segments:
+        assert seg.final_error == pytest.approx(ref[int(round(seg.t_end / Ts))] - y[int(round(seg.t_end / Ts))])
+    assert m.peak_effort == pytest.approx(1.0)
+    assert spec_failures(m) == []
+    assert spec_failures(m, tolerance=1e-30)[0].startswith("error ")
+    assert "rise time" in spec_failures(m, tr=0.5)[0]
+    m.limit = 0.5
+    assert spec_failures(m)[-1] == "peak effort 1 > limit 0.5"
+
+
+def test_non_piecewise_reference_gets_rms_only():
+    t = np.linspace(0, 10, 1001)
+    ref = np.sin(t)
+    y = np.sin(t - 0.1)
+    m = response_metrics("s", t, ref, y)
+    assert m.segments == []
+    assert m.rms_error == pytest.approx(np.sqrt(np.mean((ref - y) ** 2)))
+    assert "rms" in format_table([m])
