@@ -6,7 +6,9 @@ dirty derivative and the integrator). This module does that once, when a block
 is built, for the linear blocks in :mod:`blocks.dynamics`, and steps the result
 on batched signals.
 
-Methods (names as in :func:`scipy.signal.cont2discrete`, which does the work):
+Methods (names and formulas as in :func:`scipy.signal.cont2discrete`; the work
+is done here with numpy, and :func:`scipy.linalg.expm` for ``zoh``, because
+importing :mod:`scipy.signal` costs about a second at every ``runner run``):
 
 ``tustin``
     Bilinear transform ``s = 2/Ts (z-1)/(z+1)`` (the book's choice).
@@ -21,6 +23,7 @@ Methods (names as in :func:`scipy.signal.cont2discrete`, which does the work):
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass
 
 import numpy as np
@@ -103,16 +106,32 @@ class DiscreteSS:
 
 
 def discretize(A, B, C, D, Ts: float, method: str) -> DiscreteSS:
-    """Discretize ``x' = A x + B u``, ``y = C x + D u`` at period ``Ts`` with ``method``."""
-    from scipy.signal import cont2discrete
+    """Discretize ``x' = A x + B u``, ``y = C x + D u`` at period ``Ts`` with ``method``.
 
+    ``zoh``: ``[[Ad, Bd], [0, I]] = expm([[A, B], [0, 0]] Ts)``, ``Cd = C``, ``Dd = D``.
+    The generalized bilinear transform with weight ``alpha`` (0 forward, 1/2
+    Tustin, 1 backward difference), with ``M = I - alpha Ts A``:
+    ``Ad = M^-1 (I + (1 - alpha) Ts A)``, ``Bd = M^-1 Ts B``, ``Cd = C M^-1``,
+    ``Dd = D + alpha C Bd``.
+    """
     A, B, C, D = (np.atleast_2d(np.asarray(M, dtype=float)) for M in (A, B, C, D))
     n = A.shape[0]
-    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, D), Ts, method=method)
     if method == "zoh":
-        E = np.eye(n)
-    else:
-        E = np.eye(n) - _GBT_ALPHA[method] * Ts * A
+        from scipy.linalg import expm
+
+        m = B.shape[1]
+        em = np.vstack((np.hstack((A, B)), np.zeros((m, n + m))))
+        ms = expm(Ts * em)[:n, :]
+        return DiscreteSS(ms[:, :n], ms[:, n:], C, D, np.eye(n))
+    try:
+        alpha = _GBT_ALPHA[method]
+    except KeyError:
+        raise ValueError(f"Unknown transformation method '{method}'") from None
+    E = np.eye(n) - alpha * Ts * A
+    Ad = np.linalg.solve(E, np.eye(n) + (1.0 - alpha) * Ts * A)
+    Bd = np.linalg.solve(E, Ts * B)
+    Cd = np.linalg.solve(E.T, C.T).T
+    Dd = D + alpha * np.dot(C, Bd)
     return DiscreteSS(Ad, Bd, Cd, Dd, E)
 
 
@@ -120,10 +139,28 @@ def tf_realization(num: np.ndarray, den: np.ndarray):
     """A state-space realization ``(A, B, C, D)`` of the proper SISO ``num(s)/den(s)``.
 
     ``num`` and ``den`` are in descending powers of ``s`` without leading zeros;
-    a constant ``den`` gives a static gain with no state.
+    a constant ``den`` gives a static gain with no state. The realization is
+    :func:`scipy.signal.tf2ss`'s controllable canonical form: with ``den``
+    scaled monic to ``[1, a1, ..., an]`` and ``num`` to ``[b0, ..., bn]``
+    (padded with leading zeros), ``A = [[-a1 ... -an], [I 0]]``,
+    ``B = e1``, ``C = [b1 - b0 a1, ..., bn - b0 an]``, ``D = b0``.
     """
-    from scipy.signal import tf2ss
-
     if len(den) == 1:
         return np.zeros((0, 0)), np.zeros((0, 1)), np.zeros((1, 0)), np.array([[num[0] / den[0]]])
-    return tf2ss(num, den)
+    num = np.asarray(num) / den[0]
+    den = np.asarray(den) / den[0]
+    # Like scipy.signal.normalize: numerator coefficients at round-off level
+    # ahead of the first significant one are dropped (keeping at least one).
+    significant = np.flatnonzero(np.abs(num) > 1e-14)
+    lead = significant[0] if significant.size else len(num)
+    if lead:
+        warnings.warn("Badly conditioned filter coefficients (numerator): the results may be meaningless",
+                      stacklevel=2)
+        num = num[min(lead, len(num) - 1):]
+    K = len(den)
+    b = np.hstack((np.zeros(K - len(num), dtype=num.dtype), num))[None, :]
+    A = np.r_[-np.array([den[1:]]), np.eye(K - 2, K - 1)]
+    B = np.eye(K - 1, 1)
+    C = b[:, 1:] - np.outer(b[:, 0], den[1:])
+    D = b[:, :1]
+    return A, B, C, D

@@ -346,15 +346,19 @@ def _open_log(plan: Plan, path, metadata: dict[str, str] | None):
 
 
 def _jsonable(value):
+    """A parameter value as JSON: numbers, nested lists, complex as [re, im], SISO TFs as num/den."""
     if isinstance(value, np.generic):
-        return value.item()
+        value = value.item()
     if isinstance(value, np.ndarray):
-        return value.tolist()
+        return _jsonable(value.tolist())
+    if isinstance(value, complex):
+        return [value.real, value.imag]
     if isinstance(value, (int, float, str, bool)) or value is None:
         return value
     if isinstance(value, (list, tuple)):
         return [_jsonable(v) for v in value]
     if hasattr(value, "num") and hasattr(value, "den") and value.ninputs == value.noutputs == 1:
-        # a SISO python-control transfer function
-        return {"num": np.asarray(value.num[0][0]).tolist(), "den": np.asarray(value.den[0][0]).tolist()}
+        # a SISO transfer function: runner.tf's (1-D arrays) or python-control's (nested lists)
+        num, den = (c if isinstance(c, np.ndarray) else c[0][0] for c in (value.num, value.den))
+        return {"num": np.asarray(num).tolist(), "den": np.asarray(den).tolist()}
     return " ".join(repr(value).split())

@@ -3,8 +3,11 @@
 The diagram's ``parameters`` object and every numeric block parameter given as a
 string are expressions (see :mod:`blocks.expression` for the accepted syntax),
 evaluated over :data:`PARAMETER_NAMESPACE`: the base math namespace plus
-control-design helpers from python-control. python-control is imported inside the
-helpers, on first use, because importing it takes about a second.
+control-design helpers. Transfer functions (``tf``, ``lead``, ``lag``, ``lpf``,
+their products and sums, ``num``, ``den``) are :class:`runner.tf.TransferFunction`
+and need no python-control; the helpers that do (``place``, ``lqr``, ``margin``,
+``feedback``, ``ss``, ...) import it on first use, because importing it takes
+about a second, and return SISO transfer functions as the project's class.
 
 Example ``parameters``::
 
@@ -20,11 +23,13 @@ from __future__ import annotations
 
 import keyword
 from collections.abc import Mapping
+from functools import reduce
 from typing import Any
 
 import numpy as np
 
 from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, names_in
+from runner.tf import TransferFunction, control_module, is_real_scalar
 
 __all__ = ["PARAMETER_NAMESPACE", "ParameterError", "evaluate_parameter", "resolve_parameters"]
 
@@ -43,6 +48,22 @@ def _control():
     return control
 
 
+def _ct(x):
+    """``x`` as python-control takes it: a project transfer function converted, the rest as is."""
+    return x.to_control() if isinstance(x, TransferFunction) else x
+
+
+def _ss_matrix(data, axis: int) -> np.ndarray:
+    # python-control's reading of a state-space matrix: a vector is a row
+    # (axis 1) or a column (axis 0), a scalar is 1x1, an empty vector 0x0.
+    M = np.array(data, dtype=float)
+    if M.ndim == 1:
+        return M.reshape((0, 0) if M.size == 0 else ((1, -1) if axis == 1 else (-1, 1)))
+    if M.ndim == 0:
+        return M.reshape(1, 1)
+    return M.reshape(0, 0) if M.shape == (1, 0) else M
+
+
 # -- state feedback -------------------------------------------------------------------
 
 
@@ -58,12 +79,30 @@ def acker(A, B, poles):
 
 def ctrb(A, B):
     """Controllability matrix ``[B, A B, ..., A^(n-1) B]``."""
-    return np.asarray(_control().ctrb(A, B), dtype=float)
+    A_, B_ = _ss_matrix(A, 1), _ss_matrix(B, 0)
+    n = A_.shape[0]
+    if A_.ndim != 2 or B_.ndim != 2 or A_.shape[1] != n or B_.shape[0] != n:
+        return np.asarray(_control().ctrb(A, B), dtype=float)  # raises python-control's dimension error
+    m = B_.shape[1]
+    C = np.zeros((n, n * m))
+    C[:, :m] = B_
+    for k in range(1, n):
+        C[:, k * m:(k + 1) * m] = np.dot(A_, C[:, (k - 1) * m:k * m])
+    return C
 
 
 def obsv(A, C):
     """Observability matrix ``[C; C A; ...; C A^(n-1)]``."""
-    return np.asarray(_control().obsv(A, C), dtype=float)
+    A_, C_ = _ss_matrix(A, 1), _ss_matrix(C, 1)
+    n = A_.shape[0]
+    if A_.ndim != 2 or C_.ndim != 2 or A_.shape[1] != n or C_.shape[1] != n:
+        return np.asarray(_control().obsv(A, C), dtype=float)  # raises python-control's dimension error
+    p = C_.shape[0]
+    O = np.zeros((n * p, n))
+    O[:p, :] = C_
+    for k in range(1, n):
+        O[k * p:(k + 1) * p, :] = np.dot(O[(k - 1) * p:k * p, :], A_)
+    return O
 
 
 def lqr(A, B, Q, R):
@@ -78,17 +117,22 @@ def lqr(A, B, Q, R):
 def tf(*args):
     """``tf(num, den)``: transfer function from coefficient vectors (highest power first);
     ``tf(sys)`` converts a state-space system."""
-    ct = _control()
     if len(args) == 2:
-        return ct.tf(np.atleast_1d(args[0]), np.atleast_1d(args[1]))
-    return ct.tf(*args)
+        num, den = (np.atleast_1d(a) for a in args)
+        if TransferFunction.accepts(num) and TransferFunction.accepts(den):
+            return TransferFunction(num, den)
+        # MIMO coefficient lists, or python-control's error for bad ones.
+        return TransferFunction.from_control(_control().tf(num, den))
+    if len(args) == 1 and isinstance(args[0], TransferFunction):
+        return TransferFunction(args[0].num, args[0].den)
+    return TransferFunction.from_control(_control().tf(*args))
 
 
 def _abcd(args: tuple) -> tuple:
     # A single (A, B, C, D) tuple, as tf2ss returns, stands for its four matrices.
     if len(args) == 1 and isinstance(args[0], tuple) and len(args[0]) == 4:
         return args[0]
-    return args
+    return tuple(_ct(a) for a in args)
 
 
 def ss(*args):
@@ -101,56 +145,66 @@ def tf2ss(*args):
     """``tf2ss(num, den)`` or ``tf2ss(G)``: a state-space realization as ``(A, B, C, D)``."""
     ct = _control()
     G = tf(*args) if len(args) == 2 else args[0]
-    sys = ct.tf2ss(G)
+    sys = ct.tf2ss(_ct(G))
     return tuple(np.asarray(m, dtype=float) for m in (sys.A, sys.B, sys.C, sys.D))
 
 
 def ss2tf(*args):
     """``ss2tf(A, B, C, D)``, ``ss2tf((A, B, C, D))`` or ``ss2tf(sys)``: the transfer
     function of a state-space system."""
-    return _control().ss2tf(*_abcd(args))
+    return TransferFunction.from_control(_control().ss2tf(*_abcd(args)))
+
+
+def _native(systems: tuple) -> bool:
+    """Whether a connection of ``systems`` is computed without python-control."""
+    return (any(isinstance(s, TransferFunction) for s in systems)
+            and all(isinstance(s, TransferFunction) or is_real_scalar(s) for s in systems))
 
 
 def series(*systems):
     """Series connection ``systems[-1] * ... * systems[0]``."""
-    return _control().series(*systems)
+    if _native(systems):
+        return reduce(lambda x, y: y * x, systems[1:], systems[0])
+    return TransferFunction.from_control(_control().series(*map(_ct, systems)))
 
 
 def parallel(*systems):
     """Parallel connection: the sum of the systems."""
-    return _control().parallel(*systems)
+    if _native(systems):
+        return reduce(lambda x, y: x + y, systems[1:], systems[0])
+    return TransferFunction.from_control(_control().parallel(*map(_ct, systems)))
 
 
 def feedback(sys1, sys2=1, sign=-1):
     """Closed loop ``sys1 / (1 - sign * sys1 * sys2)`` (negative feedback by default)."""
-    return _control().feedback(sys1, sys2, sign)
+    return TransferFunction.from_control(_control().feedback(_ct(sys1), _ct(sys2), sign))
 
 
 def dcgain(sys):
     """Steady-state gain ``G(0)`` (a float for a SISO system)."""
-    g = np.asarray(_control().dcgain(sys))
+    g = np.asarray(_control().dcgain(_ct(sys)))
     return float(g) if g.size == 1 else g
 
 
 def pole(sys):
     """Poles of a system."""
-    return _control().poles(sys)
+    return _control().poles(_ct(sys))
 
 
 def zero(sys):
     """Transmission zeros of a system."""
-    return _control().zeros(sys)
+    return _control().zeros(_ct(sys))
 
 
 def margin(sys):
     """Stability margins ``(gm, pm_deg, wcg, wcp)``: gain margin (ratio), phase margin
     (degrees), the phase-crossover and gain-crossover frequencies (rad/s)."""
-    return tuple(float(v) for v in _control().margin(sys))
+    return tuple(float(v) for v in _control().margin(_ct(sys)))
 
 
 def bandwidth(sys):
     """Frequency (rad/s) where the gain first drops 3 dB below the DC gain."""
-    return float(_control().bandwidth(sys))
+    return float(_control().bandwidth(_ct(sys)))
 
 
 # -- loopshaping (Beard & McLain, ch. 18) ---------------------------------------------
@@ -173,26 +227,29 @@ def lpf(p):
 
 
 def _siso_tf(G, who: str):
-    ct = _control()
+    if isinstance(G, TransferFunction):
+        return G
     if isinstance(G, (int, float, np.number)) or (isinstance(G, np.ndarray) and G.size == 1):
-        return ct.tf(float(np.asarray(G).reshape(())), 1.0)
-    if isinstance(G, ct.StateSpace):
-        G = ct.tf(G)
-    if not isinstance(G, ct.TransferFunction):
-        raise TypeError(f"{who}() needs a transfer function, got {type(G).__name__}")
-    if G.ninputs != 1 or G.noutputs != 1:
-        raise ValueError(f"{who}() needs a SISO transfer function, got {G.noutputs}x{G.ninputs}")
-    return G
+        return TransferFunction(float(np.asarray(G).reshape(())), 1.0)
+    ct = control_module()
+    if ct is not None:
+        if isinstance(G, ct.StateSpace):
+            G = ct.tf(G)
+        if isinstance(G, ct.TransferFunction):
+            if G.ninputs != 1 or G.noutputs != 1:
+                raise ValueError(f"{who}() needs a SISO transfer function, got {G.noutputs}x{G.ninputs}")
+            return TransferFunction(G.num_array[0, 0], G.den_array[0, 0])
+    raise TypeError(f"{who}() needs a transfer function, got {type(G).__name__}")
 
 
 def num(G):
     """Numerator coefficients (highest power first) of a SISO transfer function."""
-    return np.asarray(_siso_tf(G, "num").num[0][0], dtype=float)
+    return np.asarray(_siso_tf(G, "num").num, dtype=float)
 
 
 def den(G):
     """Denominator coefficients (highest power first) of a SISO transfer function."""
-    return np.asarray(_siso_tf(G, "den").den[0][0], dtype=float)
+    return np.asarray(_siso_tf(G, "den").den, dtype=float)
 
 
 def wn_from_tr(tr):

@@ -40,14 +40,13 @@ import os
 import re
 import shlex
 import shutil
-import subprocess
 import sys
 import tempfile
-import uuid
-import xml.etree.ElementTree as ET
-import zipfile
-from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
+
+# subprocess, uuid, zipfile, xml.etree and concurrent.futures are imported in
+# the functions that build: every `runner` command imports this module to
+# register `runner fmu build`, and most never build.
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
 PROJECT_FMUS = PROJECT_ROOT / "fmus"
@@ -137,6 +136,8 @@ def build_fmus(out_dir: str | Path = "fmus", models=None, fmi_versions=FMI_VERSI
     headers = _fmi_headers()
     shared = ["describe.c", *CORE_SOURCES, *(WRAPPERS[v] for v in versions)]
     jobs = [(name, version) for name in names for version in versions]
+    from concurrent.futures import ThreadPoolExecutor
+
     with tempfile.TemporaryDirectory(prefix="fmu_build_") as tmp, \
             ThreadPoolExecutor(max_workers=os.cpu_count() or 1) as pool:
         work = Path(tmp)
@@ -195,6 +196,8 @@ def _fmi_headers() -> Path:
 
 
 def _run(cmd: list[str], what: str) -> str:
+    import subprocess
+
     try:
         done = subprocess.run(cmd, capture_output=True, text=True)
     except OSError as exc:
@@ -213,6 +216,8 @@ def _compile(cc: list[str], headers: Path, source: str, obj: Path, what: str, de
 
 def _guid(name: str, version: str) -> str:
     """A guid that changes whenever a source of the FMU does."""
+    import uuid
+
     digest = hashlib.sha256(f"{name} {version}".encode())
     for source in (WRAPPERS[version], *CORE_SOURCES, *HEADERS, f"models/{MODELS[name]}"):
         digest.update((SOURCE_DIR / source).read_bytes())
@@ -220,6 +225,8 @@ def _guid(name: str, version: str) -> str:
 
 
 def _build_one(cc, headers: Path, objects: dict, name: str, version: str, work: Path, out: Path) -> Path:
+    import zipfile
+
     import fmpy
 
     what = f"{name} (FMI {version})"
@@ -250,6 +257,8 @@ def _build_one(cc, headers: Path, objects: dict, name: str, version: str, work: 
 
 def model_description(table: dict, version: str) -> bytes:
     """``modelDescription.xml`` of a plant FMU from the describer's table (name, guid, variables)."""
+    import xml.etree.ElementTree as ET
+
     fmi3 = version == "3.0"
     name = table["name"]
     variables = table["variables"]
@@ -320,6 +329,8 @@ def model_description(table: dict, version: str) -> bytes:
 def _add_variable(parent, fmi3: bool, name: str, vr: int, vtype: str, attrs: dict, description: str,
                   values: dict) -> None:
     """FMI 3.0: one typed element; FMI 2.0: a ScalarVariable holding the typed element with the values."""
+    import xml.etree.ElementTree as ET
+
     base = {"name": name, "valueReference": str(vr), **attrs, "description": description}
     if fmi3:
         tag = {"real": "Float64", "integer": "Int32", "boolean": "Boolean"}[vtype]

@@ -58,13 +58,21 @@ import math
 import os
 import platform
 import signal
+import struct
+import sys
 import threading
+import time
+import weakref
+from array import array
+from collections import deque
 from contextlib import contextmanager
 from dataclasses import dataclass
 from importlib.metadata import version as _package_version
 
 import numpy as np
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
 START_NS = 0
@@ -76,6 +84,8 @@ _MESSAGE_ENCODING = "json"
 _DIAGRAM_ATTACHMENT = "diagram.json"
 _VALUE_DESCRIPTION = 'float64; NaN, +inf and -inf are the strings "NaN", "Infinity", "-Infinity"'
 _ADDED_KEYS = ("diagram_name", "diagram_sha256", "python", "numpy", "mcap")
+_CHUNK_BYTES = 1024 * 1024
+"""MCAP chunk size (uncompressed bytes): the mcap Writer's default, stated so tests can shrink it."""
 
 
 @dataclass(frozen=True)
@@ -143,7 +153,8 @@ def _sigint_deferred():
 
     A KeyboardInterrupt in the middle of ``Writer.add_message`` or ``finish`` leaves a
     half-written record inside the chunk being built and the file could no longer be
-    finalized; deferring it keeps every interrupt at a step boundary.
+    finalized; one in the middle of a send to the writer process leaves half a message
+    in the pipe. Deferring it keeps every interrupt at a step boundary.
     """
     previous = signal.getsignal(signal.SIGINT)
     # Handlers can only be set from the main thread, and one installed outside Python
@@ -162,6 +173,428 @@ def _sigint_deferred():
                 previous(signal.SIGINT, frames[0])
             elif previous == signal.SIG_DFL:
                 signal.raise_signal(signal.SIGINT)
+
+
+@contextmanager
+def _sigint_blocked():
+    """Block SIGINT in this thread while the writer process starts.
+
+    The new process inherits the mask (through fork and through exec), so a Ctrl-C cannot
+    reach it before it has set SIGINT to ignored; ours stays pending and is delivered
+    when the mask is restored.
+    """
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+class LogWriterError(RuntimeError):
+    """The writer process of a log failed, died or stopped answering; the log is incomplete."""
+
+
+@dataclass(frozen=True)
+class _FileSpec:
+    """Everything needed to write one log file; plain data, so it pickles to a spawned process."""
+
+    part_path: str
+    library: str
+    schemas: list[tuple[str, str, bytes]]  # (topic, schema name, schema JSON) per channel
+    run: dict[str, str]
+    diagram: bytes
+    finite_fmt: bytes
+    text_fmt: bytes
+    columns: np.ndarray | None  # row columns in message order; None when that is every column
+    chunk_bytes: int
+
+
+_MESSAGE_RECORD = struct.Struct("<BQHIQQ")
+"""A Message record up to its data: opcode, record length, channel_id, sequence, log_time,
+publish_time (MCAP spec; the layout ``mcap.records.Message.write`` produces)."""
+_MESSAGE_FIXED = _MESSAGE_RECORD.size - 9  # record length = this + len(data)
+
+
+class _PackedMessageIndex(MessageIndex):
+    """A MessageIndex keeping its entries flat (log_time, offset, log_time, offset, ...),
+    written as one block; the record bytes are those of ``MessageIndex.write``."""
+
+    def write(self, stream) -> None:
+        entries = array("Q", self.records)
+        if sys.byteorder == "big":
+            entries.byteswap()
+        stream.start_record(Opcode.MESSAGE_INDEX)
+        stream.write2(self.channel_id)
+        stream.write4(len(entries) * 8)
+        stream.write(entries.tobytes())
+        stream.finish_record()
+
+
+class _MessageAppender:
+    """``Writer.add_message(cid, t, data, t, seq)`` for many messages, giving the same bytes.
+
+    ``add_message`` costs about 3.5 us per message in mcap-python (a Message dataclass,
+    five ``struct.pack`` calls and two seeks per record, two more calls per message index
+    entry). This packs each record with one ``struct.pack`` straight into the chunk the
+    writer is building and keeps the message indexes, the chunk's time range and the
+    statistics exactly as ``add_message`` would, closing a chunk after the same message
+    (the first that takes it past ``chunk_size``) through the writer's own chunk
+    finalization. It relies on private attributes of mcap-python's Writer, so
+    :meth:`attach` accepts only the versions checked byte for byte against
+    ``add_message`` (tests/test_log_background.py) and returns None otherwise. A file is
+    written either through this or through ``add_message``, never both.
+    """
+
+    VERSIONS = ("1.6.",)
+
+    def __init__(self, writer: Writer):
+        self._chunk_builder = writer._Writer__chunk_builder
+        self._statistics = writer._Writer__statistics
+        self._chunk_size = writer._Writer__chunk_size
+        self._finalize_chunk = writer._Writer__finalize_chunk
+
+    @classmethod
+    def attach(cls, writer: Writer) -> _MessageAppender | None:
+        if not _package_version("mcap").startswith(cls.VERSIONS):
+            return None
+        try:
+            return cls(writer)
+        except AttributeError:
+            return None
+
+    def add(self, channel_ids: list[int], times: list[int], seqs: list[int], steps) -> None:
+        """Per step ``i``: one message per channel, data ``steps[i][j]`` on ``channel_ids[j]``."""
+        builder = self._chunk_builder
+        indexes = builder.message_indices
+        limit = self._chunk_size
+        pack = _MESSAGE_RECORD.pack
+        opcode = Opcode.MESSAGE
+        header = _MESSAGE_RECORD.size
+        fixed = _MESSAGE_FIXED
+        n_channels = len(channel_ids)
+        parts: list[bytes] = []
+        append = parts.append
+        offset = builder.count
+        in_segment = 0  # messages in ``parts``, not yet handed to the chunk builder
+        lo = hi = 0
+        entries = self._entries(channel_ids)
+        for t, seq, datas in zip(times, seqs, steps):
+            if in_segment:
+                lo, hi = min(lo, t), max(hi, t)
+            else:
+                lo = hi = t
+            if entries is not None and offset + sum(map(len, datas)) + header * n_channels <= limit:
+                # The whole step fits in the chunk: no message of it can close the chunk.
+                for cid, data, entry in zip(channel_ids, datas, entries):
+                    entry += (t, offset)
+                    size = len(data)
+                    append(pack(opcode, fixed + size, cid, seq, t, t))
+                    append(data)
+                    offset += header + size
+                in_segment += n_channels
+                continue
+            for cid, data in zip(channel_ids, datas):
+                index = indexes.get(cid)
+                if index is None:
+                    index = indexes[cid] = _PackedMessageIndex(channel_id=cid, records=[])
+                index.records += (t, offset)
+                size = len(data)
+                append(pack(opcode, fixed + size, cid, seq, t, t))
+                append(data)
+                offset += header + size
+                in_segment += 1
+                if offset > limit:
+                    self._hand_over(parts, in_segment, lo, hi)
+                    self._finalize_chunk()
+                    offset = builder.count
+                    in_segment = 0
+                    lo = hi = t
+            entries = self._entries(channel_ids)
+        self._hand_over(parts, in_segment, lo, hi)
+        if times:
+            stats = self._statistics
+            first, last = min(times), max(times)
+            stats.message_start_time = (first if stats.message_count == 0
+                                        else min(first, stats.message_start_time))
+            stats.message_end_time = max(last, stats.message_end_time)
+            for cid in channel_ids:
+                stats.channel_message_counts[cid] += len(times)
+            stats.message_count += len(times) * n_channels
+
+    def _entries(self, channel_ids: list[int]) -> list[list[int]] | None:
+        """Per channel, the index entries of the open chunk; None until every channel has some."""
+        indexes = self._chunk_builder.message_indices
+        if len(indexes) < len(channel_ids):
+            return None
+        return [indexes[cid].records for cid in channel_ids]
+
+    def _hand_over(self, parts: list[bytes], count: int, lo: int, hi: int) -> None:
+        if not count:
+            return
+        builder = self._chunk_builder
+        builder.record_writer.write(b"".join(parts))
+        parts.clear()
+        builder.message_start_time = (lo if builder.num_messages == 0
+                                      else min(lo, builder.message_start_time))
+        builder.message_end_time = max(hi, builder.message_end_time)
+        builder.num_messages += count
+
+
+class _McapFile:
+    """One log file being written: formats buffered rows into messages, finalizes.
+
+    The same code runs in the simulation's process (synchronous mode) and in the writer
+    process. ``fast`` writes messages through :class:`_MessageAppender` where the installed
+    mcap supports it, else through ``Writer.add_message``; the bytes are the same.
+    """
+
+    def __init__(self, spec: _FileSpec, file=None, *, fast: bool):
+        self._spec = spec
+        self._file = open(spec.part_path, "wb") if file is None else file
+        try:
+            self._writer = Writer(self._file, chunk_size=spec.chunk_bytes,
+                                  compression=CompressionType.LZ4)
+            self._writer.start(library=spec.library)
+            self._channel_ids = []
+            for topic, name, schema in spec.schemas:
+                schema_id = self._writer.register_schema(name, _SCHEMA_ENCODING, schema)
+                self._channel_ids.append(
+                    self._writer.register_channel(topic, _MESSAGE_ENCODING, schema_id))
+            self._writer.add_metadata("run", spec.run)
+            self._writer.add_attachment(0, 0, _DIAGRAM_ATTACHMENT, "application/json", spec.diagram)
+            self._appender = _MessageAppender.attach(self._writer) if fast else None
+        except BaseException:
+            self._file.close()
+            raise
+
+    def write_rows(self, times: np.ndarray, seqs: np.ndarray, rows: np.ndarray) -> None:
+        """Steps with times ``times`` (s), sequence numbers ``seqs`` and full rows ``rows``."""
+        if len(times) == 0:
+            return
+        spec = self._spec
+        if spec.columns is not None:
+            rows = rows[:, spec.columns]
+        finite = np.isfinite(rows).all(axis=1).tolist()
+        values = rows.tolist()
+        log_times = (np.rint(times * 1e9).astype(np.int64) + START_NS).tolist()
+        seq_list = seqs.tolist()
+        finite_fmt, text_fmt = spec.finite_fmt, spec.text_fmt
+        texts = (finite_fmt % tuple(row) if ok else text_fmt % tuple(map(_json_number, row))
+                 for ok, row in zip(finite, values))
+        if self._appender is not None:
+            self._appender.add(self._channel_ids, log_times, seq_list,
+                               (text.split(b"\n") for text in texts))
+            return
+        channel_ids = self._channel_ids
+        add_message = self._writer.add_message
+        for text, log_time, seq in zip(texts, log_times, seq_list):
+            for channel_id, data in zip(channel_ids, text.split(b"\n")):
+                add_message(channel_id, log_time, data, log_time, seq)
+
+    def finish(self, status: str, message: str, steps: int) -> None:
+        """Write the ``run_status`` record and the summary, close the file."""
+        try:
+            self._writer.add_metadata(
+                "run_status", {"status": status, "message": message, "steps": str(steps)})
+            self._writer.finish()
+        finally:
+            self._file.close()
+
+    def close_file(self) -> None:
+        self._file.close()
+
+
+_WRITER_TIMEOUT = 60.0
+"""Seconds the simulation waits for the writer process to answer before giving up on it."""
+_MAX_PENDING_BYTES = 32 * 2 ** 20
+"""Rows held for the writer process beyond which :meth:`McapLog.append` waits for it."""
+_BACKGROUND_MIN_CHUNK = 500
+"""Smallest ``chunk_steps`` for which the default mode hands chunks to a writer process."""
+
+
+def _default_start_method() -> str:
+    import multiprocessing
+
+    # fork starts in milliseconds and needs no importable __main__; it is unsafe on macOS.
+    if sys.platform.startswith("linux") and "fork" in multiprocessing.get_all_start_methods():
+        return "fork"
+    return "spawn"
+
+
+def _writer_main(conn, spec: _FileSpec, inherited) -> None:
+    """The writer process: rows in from ``conn``, the MCAP file out.
+
+    Messages in: ``("rows", times, seqs, rows)``, then one ``("finish", status, message,
+    steps)``. Out: ``("ready",)`` once the file is started, ``("ack",)`` per rows message,
+    ``("done",)`` after finishing, or ``("error", text)``. If the simulation's process
+    goes away without finishing, the file stays a ``.part``, as a killed synchronous run
+    leaves it.
+    """
+    import multiprocessing
+    from multiprocessing.connection import wait
+
+    # Ctrl-C in a terminal reaches the whole process group; the simulation's process
+    # decides what it means and finishes the file through the "finish" message.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+    if inherited is not None:
+        # A forked child holds a copy of the parent's end: closed, so the parent's exit
+        # shows here as end of file.
+        inherited.close()
+    parent = multiprocessing.parent_process()
+    watched = [conn] if parent is None else [conn, parent.sentinel]
+    out = None
+    try:
+        out = _McapFile(spec, fast=True)
+        conn.send(("ready",))
+        while True:
+            if conn not in wait(watched):
+                return
+            try:
+                message = conn.recv()
+            except EOFError:
+                return
+            if message[0] == "rows":
+                out.write_rows(*message[1:])
+                conn.send(("ack",))
+            else:
+                done, out = out, None
+                done.finish(*message[1:])
+                conn.send(("done",))
+                return
+    except Exception as exc:
+        try:
+            conn.send(("error", f"{type(exc).__name__}: {exc}"))
+        except OSError:
+            pass
+    finally:
+        if out is not None:
+            out.close_file()
+        conn.close()
+
+
+class _WriterProcess:
+    """The simulation's side of a writer process: the pipe, the rows not yet sent.
+
+    At most one rows message is in flight: the next is sent when the previous one is
+    acknowledged, so the process is always reading when a send starts and the pipe never
+    holds more than one chunk. Rows the process has not taken yet wait in ``pending``
+    (up to ``_MAX_PENDING_BYTES``; beyond that :meth:`submit` waits). Every wait is for
+    the pipe or the process's exit, at most ``_WRITER_TIMEOUT`` without an answer.
+    """
+
+    def __init__(self, spec: _FileSpec, path: str, start_method: str):
+        import multiprocessing
+
+        ctx = multiprocessing.get_context(start_method)
+        self._path = path
+        self._part_path = spec.part_path
+        self._conn, child_conn = ctx.Pipe()
+        inherited = self._conn if start_method == "fork" else None
+        self._process = ctx.Process(target=_writer_main, args=(child_conn, spec, inherited),
+                                    name=f"McapLog writer ({os.path.basename(path)})", daemon=True)
+        try:
+            with _sigint_blocked():
+                self._process.start()
+        except BaseException:
+            self._conn.close()
+            raise
+        finally:
+            child_conn.close()
+        self.pid = self._process.pid
+        self._ready = False
+        self._busy = False
+        self._done = False
+        self._pending: deque = deque()
+        self._pending_bytes = 0
+
+    def submit(self, times: np.ndarray, seqs: np.ndarray, rows: np.ndarray) -> None:
+        """Queue a chunk (the arrays are taken, not copied) and send what the process can take."""
+        self._pending.append(("rows", times, seqs, rows))
+        self._pending_bytes += times.nbytes + seqs.nbytes + rows.nbytes
+        self._advance(lambda: self._pending_bytes <= _MAX_PENDING_BYTES)
+
+    def finish(self, status: str, message: str, steps: int) -> None:
+        """Send every chunk and the finish message, wait until the file is closed, join."""
+        self._advance(lambda: not self._pending and not self._busy)
+        self._send(("finish", status, message, steps))
+        self._busy = True
+        self._advance(lambda: self._done)
+        self._process.join(_WRITER_TIMEOUT)
+        if self._process.exitcode is None:
+            raise self._fail(f"did not exit within {_WRITER_TIMEOUT:g} s of closing the log")
+        self._conn.close()
+
+    def abandon(self) -> None:
+        """Stop the process without finishing the file (it stays a ``.part``) and reap it."""
+        self._conn.close()
+        self._process.join(1.0)
+        if self._process.exitcode is None:
+            self._process.kill()
+            self._process.join()
+
+    def _advance(self, done) -> None:
+        self._receive(0.0)
+        deadline = time.monotonic() + _WRITER_TIMEOUT
+        while True:
+            if self._ready and not self._busy and self._pending:
+                item = self._pending.popleft()
+                self._pending_bytes -= item[1].nbytes + item[2].nbytes + item[3].nbytes
+                self._send(item)
+                self._busy = True
+            if done():
+                return
+            remaining = deadline - time.monotonic()
+            if remaining <= 0:
+                raise self._fail(f"did not answer within {_WRITER_TIMEOUT:g} s")
+            if self._receive(remaining):
+                deadline = time.monotonic() + _WRITER_TIMEOUT
+
+    def _receive(self, timeout: float) -> bool:
+        """Take every answer that has arrived, waiting up to ``timeout`` for the first."""
+        from multiprocessing.connection import wait
+
+        if not wait([self._conn, self._process.sentinel], timeout):
+            return False
+        received = False
+        while self._conn.poll(0):
+            try:
+                kind, *rest = self._conn.recv()
+            except (EOFError, OSError):
+                break
+            received = True
+            if kind == "ready":
+                self._ready = True
+            elif kind == "ack":
+                self._busy = False
+            elif kind == "done":
+                self._busy, self._done = False, True
+            else:
+                raise self._fail(f"failed: {rest[0]}")
+        if not received:
+            raise self._fail("died")
+        return True
+
+    def _send(self, item: tuple) -> None:
+        try:
+            self._conn.send(item)
+        except OSError:
+            raise self._fail("died") from None
+
+    def _fail(self, what: str) -> LogWriterError:
+        """Stop and reap the process; the error to raise, naming it, its exit code and the file."""
+        self._conn.close()
+        self._process.join(1.0)
+        if self._process.exitcode is None:
+            self._process.kill()
+            self._process.join()
+        return LogWriterError(
+            f"MCAP log writer process {self.pid} for {self._path} {what} (exit code "
+            f"{self._process.exitcode}); the log is incomplete, left as {self._part_path}")
 
 
 class McapLog:
@@ -183,15 +616,29 @@ class McapLog:
     metadata : dict of str to str
         Run description (Ts, t_final, seed, ...) for the ``run`` metadata record.
     chunk_steps : int
-        Steps buffered before they are formatted and handed to the MCAP writer.
+        Steps buffered before they are formatted and written, or handed to the writer
+        process.
+    background : bool or None
+        ``True``: a writer process formats and writes the file from the start;
+        ``False``: this process does (synchronous); ``None`` (default): synchronous until
+        the first ``chunk_steps`` buffer is full, then a writer process if
+        ``chunk_steps >= 500`` and this process may have children (not a daemonic
+        multiprocessing worker). A run shorter than one buffer never starts a process.
+    start_method : str or None
+        multiprocessing start method of the writer process; default ``"fork"`` on Linux,
+        ``"spawn"`` elsewhere (spawn re-imports the main module of the program, which must
+        then guard its top-level code with ``if __name__ == "__main__"``).
 
     Used as a context manager, leaving the block closes the log with status ``"ok"``,
     ``"interrupted"`` (KeyboardInterrupt) or ``"error"`` and the exception text.
+    A failing writer process raises :class:`LogWriterError` from :meth:`append` or
+    :meth:`close`; the log is then given up (its ``.part`` stays).
     """
 
     def __init__(self, path: str | os.PathLike, *, channels: list[ChannelSpec], row_width: int,
                  diagram_text: str, diagram_name: str, metadata: dict[str, str],
-                 chunk_steps: int = 1000):
+                 chunk_steps: int = 1000, background: bool | None = None,
+                 start_method: str | None = None):
         self.path = os.fspath(path)
         self.part_path = self.path + ".part"
         row_width = int(row_width)
@@ -199,6 +646,14 @@ class McapLog:
             raise ValueError(f"row_width must be >= 0, got {row_width}")
         if chunk_steps < 1:
             raise ValueError(f"chunk_steps must be >= 1, got {chunk_steps}")
+        if background not in (None, True, False):
+            raise ValueError(f"background must be True, False or None, got {background!r}")
+        if start_method is not None:
+            import multiprocessing
+
+            methods = multiprocessing.get_all_start_methods()
+            if start_method not in methods:
+                raise ValueError(f"start_method must be one of {methods}, got {start_method!r}")
         self._check_channels(channels, row_width)
         for key, value in metadata.items():
             if not isinstance(key, str) or not isinstance(value, str):
@@ -210,11 +665,10 @@ class McapLog:
         self.row_width = row_width
         self.chunk_steps = int(chunk_steps)
         self.steps = 0
-        self._rows = np.empty((self.chunk_steps, row_width), dtype=np.float64)
-        self._times = np.empty(self.chunk_steps, dtype=np.float64)
-        self._seqs = np.empty(self.chunk_steps, dtype=np.int64)
+        self._new_buffers()
         self._n = 0
         self._closed = False
+        self._failed: LogWriterError | None = None
 
         finite_parts, text_parts, columns = [], [], []
         for spec in channels:
@@ -223,12 +677,7 @@ class McapLog:
             finite_parts.append(finite_fmt)
             text_parts.append(text_fmt)
             columns.extend(cols)
-        # JSON text of ours never holds a raw newline, so one format per step can carry
-        # every channel's message and be split on it.
-        self._finite_fmt = "\n".join(finite_parts).encode("ascii")
-        self._text_fmt = "\n".join(text_parts).encode("ascii")
-        self._columns = np.asarray(columns, dtype=np.intp)
-        self._all_columns = np.array_equal(self._columns, np.arange(row_width))
+        all_columns = np.array_equal(columns, np.arange(row_width))
 
         run = dict(metadata)
         run.update({
@@ -238,27 +687,36 @@ class McapLog:
             "numpy": np.__version__,
             "mcap": _package_version("mcap"),
         })
+        # JSON text of ours never holds a raw newline, so one format per step can carry
+        # every channel's message and be split on it.
+        self._spec = _FileSpec(
+            part_path=self.part_path,
+            library=f"runner.log; mcap-python/{run['mcap']}",
+            schemas=[(spec.topic, f"runner.block.{spec.topic[1:]}",
+                      json.dumps(_channel_schema(spec), separators=(",", ":")).encode())
+                     for spec in channels],
+            run=run,
+            diagram=diagram_text.encode("utf-8"),
+            finite_fmt="\n".join(finite_parts).encode("ascii"),
+            text_fmt="\n".join(text_parts).encode("ascii"),
+            columns=None if all_columns else np.asarray(columns, dtype=np.intp),
+            chunk_bytes=_CHUNK_BYTES,
+        )
+        self._start_method = start_method or _default_start_method()
+        self._decide_at_first_chunk = background is None
+        self._out: _McapFile | None = None
+        self._process: _WriterProcess | None = None
 
         parent = os.path.dirname(self.part_path)
         if parent:
             os.makedirs(parent, exist_ok=True)
-        self._file = open(self.part_path, "wb")
-        try:
-            self._writer = Writer(self._file, compression=CompressionType.LZ4)
-            self._writer.start(library=f"runner.log; mcap-python/{run['mcap']}")
-            self._channel_ids = []
-            for spec in channels:
-                schema = json.dumps(_channel_schema(spec), separators=(",", ":")).encode()
-                schema_id = self._writer.register_schema(
-                    f"runner.block.{spec.topic[1:]}", _SCHEMA_ENCODING, schema)
-                self._channel_ids.append(
-                    self._writer.register_channel(spec.topic, _MESSAGE_ENCODING, schema_id))
-            self._writer.add_metadata("run", run)
-            self._writer.add_attachment(0, 0, _DIAGRAM_ATTACHMENT, "application/json",
-                                        diagram_text.encode("utf-8"))
-        except BaseException:
-            self._file.close()
-            raise
+        file = open(self.part_path, "wb")
+        if background:
+            file.close()
+            with _sigint_deferred():
+                self._start_process()
+        else:
+            self._out = _McapFile(self._spec, file, fast=False)
 
     @staticmethod
     def _check_channels(channels: list[ChannelSpec], row_width: int) -> None:
@@ -278,9 +736,26 @@ class McapLog:
                         f"channel {spec.topic}: field {name!r} (width {width}, offset "
                         f"{offset}) does not fit in a row of width {row_width}")
 
+    @property
+    def writer_pid(self) -> int | None:
+        """Process id of the writer process, None while this process writes the file."""
+        return None if self._process is None else self._process.pid
+
+    def _new_buffers(self) -> None:
+        self._rows = np.empty((self.chunk_steps, self.row_width), dtype=np.float64)
+        self._times = np.empty(self.chunk_steps, dtype=np.float64)
+        self._seqs = np.empty(self.chunk_steps, dtype=np.int64)
+
+    def _start_process(self) -> None:
+        self._process = _WriterProcess(self._spec, self.path, self._start_method)
+        # Reaps the process of a log dropped without close(); its file stays a .part.
+        self._abandon = weakref.finalize(self, self._process.abandon)
+
     def append(self, k: int, t: float, row: np.ndarray) -> None:
         """Log step ``k`` at time ``t`` (s, >= 0); ``row`` (length ``row_width``) is copied."""
         if self._closed:
+            if self._failed is not None:
+                raise self._failed
             raise ValueError(f"append to closed log {self.path}")
         if not (t >= 0 and math.isfinite(t)):
             raise ValueError(f"log time must be finite and >= 0, got t={t!r}")
@@ -300,29 +775,48 @@ class McapLog:
                 self._write_buffered()
 
     def _write_buffered(self) -> None:
+        if self._decide_at_first_chunk:
+            self._decide_at_first_chunk = False
+            self._maybe_go_background()
         n = self._n
         if n == 0:
             return
-        rows = self._rows[:n] if self._all_columns else self._rows[:n, self._columns]
-        finite = np.isfinite(rows).all(axis=1).tolist()
-        values = rows.tolist()
-        times = (np.rint(self._times[:n] * 1e9).astype(np.int64) + START_NS).tolist()
-        seqs = self._seqs[:n].tolist()
-        finite_fmt, text_fmt = self._finite_fmt, self._text_fmt
-        channel_ids = self._channel_ids
-        add_message = self._writer.add_message
-        for i in range(n):
-            if finite[i]:
-                text = finite_fmt % tuple(values[i])
-            else:
-                text = text_fmt % tuple(map(_json_number, values[i]))
-            log_time, seq = times[i], seqs[i]
-            for channel_id, data in zip(channel_ids, text.split(b"\n")):
-                add_message(channel_id, log_time, data, log_time, seq)
+        if self._process is None:
+            self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
+            self._n = 0
+            return
         self._n = 0
+        times, seqs, rows = self._times[:n], self._seqs[:n], self._rows[:n]
+        self._new_buffers()
+        try:
+            self._process.submit(times, seqs, rows)
+        except LogWriterError as exc:
+            self._give_up(exc)
+            raise
+
+    def _maybe_go_background(self) -> None:
+        import multiprocessing
+
+        if self.chunk_steps < _BACKGROUND_MIN_CHUNK or multiprocessing.current_process().daemon:
+            return
+        # Nothing but the file's opening records is written yet: the writer process
+        # writes them again from the start.
+        self._out.close_file()
+        self._out = None
+        try:
+            self._start_process()
+        except OSError:
+            self._out = _McapFile(self._spec, fast=False)
+
+    def _give_up(self, exc: LogWriterError) -> None:
+        self._closed = True
+        self._failed = exc
 
     def close(self, status: str = "ok", message: str = "") -> None:
         """Write buffered steps and the ``run_status`` record, finalize, rename to ``path``.
+
+        With a writer process, waits for it to write every step and close the file, and
+        reaps it.
 
         Parameters
         ----------
@@ -331,19 +825,30 @@ class McapLog:
         message : str
             Why the run stopped (empty for a run that completed).
 
-        Calling it again does nothing.
+        Calling it again does nothing, as does calling it after a :class:`LogWriterError`.
         """
         if self._closed:
             return
         self._closed = True
         with _sigint_deferred():
-            try:
-                self._write_buffered()
-                self._writer.add_metadata(
-                    "run_status", {"status": status, "message": message, "steps": str(self.steps)})
-                self._writer.finish()
-            finally:
-                self._file.close()
+            if self._process is None:
+                try:
+                    n = self._n
+                    self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
+                    self._out.finish(status, message, self.steps)
+                finally:
+                    self._out.close_file()
+            else:
+                try:
+                    if self._n:
+                        n, self._n = self._n, 0
+                        self._process.submit(self._times[:n], self._seqs[:n], self._rows[:n])
+                    self._process.finish(status, message, self.steps)
+                except LogWriterError as exc:
+                    self._give_up(exc)
+                    raise
+                finally:
+                    self._abandon()
             os.replace(self.part_path, self.path)
 
     def __enter__(self) -> McapLog:

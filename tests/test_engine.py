@@ -190,3 +190,17 @@ def test_t_final_not_a_multiple_of_Ts_rounds_to_nearest_step(tmp_path):
     d = load(write(tmp_path, doc))
     assert d.n_steps == 3
     assert simulate(d).steps == 4
+
+
+def test_log_metadata_holds_parameters_including_complex_and_tf(tmp_path):
+    import runner
+
+    doc = diagram({"c": {"type": "Constant", "params": {"value": "k"}}}, [], Ts=0.1, t_final=0.2,
+                  parameters={"k": 2.0, "poles": "roots([1, 2, 5])", "G": "lpf(3)"})
+    out = tmp_path / "m.mcap"
+    res = simulate(load(write(tmp_path, doc)), log_path=out)
+    assert res.status == "ok"
+    params = json.loads(runner.read_log(out).metadata["run"]["parameters"])
+    assert params["k"] == 2.0
+    assert sorted(map(tuple, params["poles"])) == [(-1.0, -2.0), (-1.0, 2.0)]
+    assert params["G"] == {"num": [3.0], "den": [1.0, 3.0]}

@@ -17,7 +17,7 @@ only, about 1e-12 rad over these runs (phi is up to 0.54 rad).
 
 bdsim's clock first ticks at ``t = Ts`` (its sampled blocks first update
 there, not at 0), so the whole loop runs one sample late; the reference is
-delayed by one sample too (``WAVEFORM`` phase) so that bdsim's phi at
+delayed (``WAVEFORM`` phase) so that bdsim's phi at
 ``(k + 1) Ts`` is the runtime's phi at ``k Ts``, which :func:`run` returns.
 
 :func:`build` makes the compiled diagram, :func:`run` simulates it.
@@ -73,8 +73,10 @@ def build(design: dict, continuous_plant: bool = False):
     bd = sim.blockdiagram()
     clock = bd.clock(Ts, "s")
     amp = design["phi_step"] / 2
-    # the whole loop runs one tick late (see the module docstring): so does the reference
-    ref = bd.WAVEFORM(wave="square", freq=1 / design["period"], phase=Ts / design["period"],
+    # The whole loop runs one tick late (see the module docstring), so the reference is
+    # delayed too: by half a sample, which at the ticks is the value one sample earlier,
+    # with the wave's edges (multiples of Ts) half a sample away from any tick.
+    ref = bd.WAVEFORM(wave="square", freq=1 / design["period"], phase=Ts / 2 / design["period"],
                       amplitude=amp, offset=amp, name="phi_ref")
     F = bd.LTI_SISO_S(clock, *_tustin_tf(*design["F"], Ts), name="F")
     Cout = bd.LTI_SISO_S(clock, *_tustin_tf(*design["Cout"], Ts), name="Cout")
