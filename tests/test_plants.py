@@ -387,3 +387,20 @@ def test_bad_parameters(name, params, param, message):
     with pytest.raises(BlockError, match=f"^{re.escape(message)}$") as err:
         CLASSES[name]("plant", params, TS)
     assert err.value.param == param
+
+
+def test_vtol_wind_input_pushes_a_hovering_vtol_sideways():
+    """At hover (theta = 0) the lateral motion is M z'' = W - mu z': z' = W/mu (1 - exp(-mu t/M))."""
+    from blocks.plants.vtol import VTOL
+    from tests.blockharness import prepare, simulate
+
+    blk = prepare(VTOL("v", {"wind": True}, 0.01), {"fr": 1, "fl": 1, "F_wind": 1})
+    assert [p.name for p in blk.input_ports] == ["fr", "fl", "F_wind"]
+    M, mu, g, W = 1.0 + 2 * 0.25, 0.1, 9.81, 0.1
+    hover = M * g / 2
+    n = 500
+    (z, h, theta, state) = simulate(blk, lambda k, t: [hover, hover, W], n)
+    t = np.arange(n) * 0.01
+    np.testing.assert_allclose(state[:, 0, 3], W / mu * (1 - np.exp(-mu * t / M)), rtol=0, atol=1e-12)
+    np.testing.assert_allclose(h[:, 0, 0], 0.0, atol=1e-12)
+    assert "F_wind" not in [p.name for p in VTOL("v", {}, 0.01).input_ports]

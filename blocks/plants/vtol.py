@@ -14,11 +14,13 @@ class VTOL(base.Plant):
     Equations of motion (z lateral position, h altitude, theta roll angle;
     total thrust ``F = fr + fl``, torque ``tau = d (fr - fl)``)::
 
-        (mc + 2 mr) zddot     = -(fr + fl) sin(theta) - mu zdot
+        (mc + 2 mr) zddot     = -(fr + fl) sin(theta) - mu zdot + F_wind
         (mc + 2 mr) hddot     = -(mc + 2 mr) g + (fr + fl) cos(theta)
         (Jc + 2 mr d^2) thetaddot = d (fr - fl)
 
-    Both rotors have mass ``mr`` (the book's ``mr = ml``). Hover needs
+    ``F_wind`` is a lateral force on the body (the book's wind, F.12); it is an
+    input port only with ``wind = true``, else 0. Both rotors have mass ``mr``
+    (the book's ``mr = ml``). Hover needs
     ``fr = fl = (mc + 2 mr) g / 2``.
 
     The rotors can only push, ``0 <= fr, fl <= f_max``. Enforcing that is the
@@ -35,6 +37,8 @@ class VTOL(base.Plant):
         Thrust of the right rotor.
     fl : input, width 1, N
         Thrust of the left rotor.
+    F_wind : input, width 1, N (only with ``wind = true``)
+        Lateral force on the body, positive along z.
     z : output, width 1, m
         Lateral position.
     h : output, width 1, m
@@ -62,6 +66,8 @@ class VTOL(base.Plant):
         Clip fr and fl to ``[0, f_max]`` inside the plant (default false).
     f_max : float
         Largest rotor thrust, N (10), used when ``saturate`` is true.
+    wind : bool
+        Add the ``F_wind`` input (default false).
     alpha : float
         Relative uncertainty of mc, Jc, mr, d, mu (see :class:`~blocks.plants.base.Plant`).
     x0 : vector
@@ -79,6 +85,7 @@ class VTOL(base.Plant):
         "g": Param(9.81, "m/s^2", "gravitational acceleration"),
         "saturate": Param(False, "", "clip fr and fl to [0, f_max] inside the plant", kind="bool"),
         "f_max": Param(10.0, "N", "largest rotor thrust (used when saturate is true)"),
+        "wind": Param(False, "", "add the F_wind input, a lateral force on the body", kind="bool"),
         "x0": Param([0.0] * 6, "[m, m, rad, m/s, m/s, rad/s]",
                     "initial state [z, h, theta, zdot, hdot, thetadot]", kind="vector"),
     }
@@ -95,17 +102,20 @@ class VTOL(base.Plant):
         if not (np.isfinite(f_max) and f_max > 0):
             raise BlockError(f"parameter 'f_max' must be positive, got {f_max:g}", param="f_max")
         super().setup()
+        if self.p["wind"]:
+            self.declare_input("F_wind", 1, "N", "lateral force on the body (wind)")
 
     def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         mc, Jc, mr, d, mu, g = v["mc"], v["Jc"], v["mr"], v["d"], v["mu"], v["g"]
         _, _, theta, zdot, hdot, thetadot = x
-        fr, fl = u
+        fr, fl = u[0], u[1]
+        wind = u[2] if self.p["wind"] else 0.0
         if self.p["saturate"]:
             fr = xp.clip(fr, 0.0, self.p["f_max"])
             fl = xp.clip(fl, 0.0, self.p["f_max"])
         mass = mc + 2 * mr
         F = fr + fl
-        zddot = (-F * xp.sin(theta) - mu * zdot) / mass
+        zddot = (-F * xp.sin(theta) - mu * zdot + wind) / mass
         hddot = -g + F * xp.cos(theta) / mass
         thetaddot = d * (fr - fl) / (Jc + 2 * mr * d**2)
         return zdot, hdot, thetadot, zddot, hddot, thetaddot
