@@ -26,6 +26,9 @@ sys.path.insert(0, str(ROOT))
 
 from runner.diagram import load  # noqa: E402
 from runner.engine import simulate  # noqa: E402
+from runner.expr import PARAMETER_NAMESPACE  # noqa: E402
+
+num, den = PARAMETER_NAMESPACE["num"], PARAMETER_NAMESPACE["den"]
 
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 
@@ -46,7 +49,7 @@ def hand_loop(p: dict, Ts: float, n_steps: int) -> np.ndarray:
     filters = {}
     for name in ("F", "Cout", "Cin"):
         G = p[name]
-        filters[name] = tustin(np.asarray(G.num[0][0]), np.asarray(G.den[0][0]), Ts)
+        filters[name] = tustin(num(G), den(G), Ts)
     xs = {name: np.zeros(f[0].shape[0]) for name, f in filters.items()}
     sigma = p["sigma"]
     beta = (2 * sigma - Ts) / (2 * sigma + Ts)

@@ -439,10 +439,12 @@ def startup(tmp: Path, repeat: int) -> dict:
 
     out = {"command": " ".join(["runner" if runner_cmd else "python -m runner.cli", *args[:1], "FLAGSHIP",
                                 *args[2:5]])}
+    py, whole, first = [], [], []
     try:
-        py = [wall([sys.executable, "-c", "pass"]) for _ in range(repeat)]
-        whole = [wall(base + args) for _ in range(repeat)]
-        first = [first_step() for _ in range(repeat)]
+        for _ in range(repeat):  # in turns, so a change of the machine's load hits all three alike
+            py.append(wall([sys.executable, "-c", "pass"]))
+            whole.append(wall(base + args))
+            first.append(first_step())
     except Exception as exc:
         out["skipped"] = f"failed: {type(exc).__name__}: {exc}"
         return out

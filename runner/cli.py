@@ -79,7 +79,7 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
     run.add_argument("--engine", choices=("auto", "compiled", "interpreted"), default="auto",
                      help="step loop: compiled (generated float code, one sample), interpreted (numpy "
-                          "blocks), auto (compiled where every block supports it; default)")
+                          "blocks), auto (compiled for a single run; default)")
     run.add_argument("--allow-user-blocks", action="store_true",
                      help="allow block types given as 'module:Class' (runs that Python code)")
     run.set_defaults(handler=cmd_run)
@@ -169,7 +169,7 @@ def cmd_run(args) -> int:
     if not args.quiet:
         us = elapsed / max(result.steps, 1) * 1e6
         print(f"{diagram.name}: {result.steps} steps of {diagram.Ts:g} s to t = {result.t[-1]:g} s "
-              f"in {elapsed:.2f} s ({us:.1f} us/step, {result.engine} engine)")
+              f"in {elapsed:.2f} s ({us:.1f} us/step, {_engine_text(result)})")
         if diagram.responses:
             metrics = [
                 response_metrics(r.name, result.t, _first(result.signals[r.reference]),
@@ -186,6 +186,13 @@ def cmd_run(args) -> int:
         if out is not None:
             print(f"log: {out}")
     return EXIT_OK
+
+
+def _engine_text(result) -> str:
+    if not result.fallback:
+        return f"{result.engine} engine"
+    names = ", ".join(result.fallback)
+    return f"compiled engine; without a compiled form, run as numpy: {names}"
 
 
 def _first(signal):

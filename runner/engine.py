@@ -224,9 +224,10 @@ ENGINES = ("auto", "compiled", "interpreted")
 def choose_step(plan: Plan, engine: str):
     """The compiled step for ``plan``, or None to interpret.
 
-    ``auto`` compiles a batch-1 plan whose every block has a compiled form;
-    ``compiled`` compiles any batch-1 plan (blocks without a compiled form run
-    their numpy methods inside it); ``interpreted`` never compiles.
+    ``auto`` and ``compiled`` compile a batch-1 plan (blocks without a
+    compiled form run their own numpy methods inside the generated step, at
+    the interpreted engine's cost, so compiling never loses); a batch is
+    interpreted. ``interpreted`` never compiles.
     """
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -236,8 +237,7 @@ def choose_step(plan: Plan, engine: str):
         return None
     from runner.compile import compile_step
 
-    step = compile_step(plan)
-    return None if engine == "auto" and step.fallback else step
+    return compile_step(plan)
 
 
 @dataclass
@@ -250,6 +250,8 @@ class RunResult:
     status: str
     error: SimulationError | None = None
     engine: str = "interpreted"
+    #: Blocks that ran their numpy methods inside a compiled step.
+    fallback: list[str] = field(default_factory=list)
 
 
 def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = None, batch: int = 1,
@@ -313,7 +315,8 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         signals[port] = rec[:taken, :, col:col + w]
         col += w
     t = np.arange(taken) * diagram.Ts
-    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else "compiled")
+    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else "compiled",
+                     [] if step is None else step.fallback)
 
 
 def _open_log(plan: Plan, path, metadata: dict[str, str] | None):

@@ -68,16 +68,15 @@ def test_multirate_noise_and_vector_signals(tmp_path):
     assert np.all(g[1:3] == g[0]) and g[3] != g[2]
 
 
-def test_auto_falls_back_to_interpreted_when_a_block_has_no_compiled_form(tmp_path):
+def test_block_without_compiled_form_runs_its_numpy_code_inside_the_compiled_step(tmp_path):
     path = write(tmp_path, {
         "blocks": {"r": {"type": "Ramp"}, "f": {"type": "Function", "params": {"expr": "u**2"}}},
         "connections": [["r.out", "f.in"]],
     })
+    interpreted = simulate(load(path), record=[("f", "out")], engine="interpreted")
     auto = simulate(load(path), record=[("f", "out")])
-    assert auto.engine == "interpreted"
-    forced = simulate(load(path), record=[("f", "out")], engine="compiled")
-    assert forced.engine == "compiled"
-    np.testing.assert_array_equal(forced.signals[("f", "out")], auto.signals[("f", "out")])
+    assert auto.engine == "compiled" and auto.fallback == ["f"]
+    np.testing.assert_array_equal(auto.signals[("f", "out")], interpreted.signals[("f", "out")])
     plan = compile_plan(load(path))
     assert compile_step(plan).fallback == ["f"]
     np.testing.assert_allclose(auto.signals[("f", "out")][:, 0, 0], (np.arange(21) * 0.1) ** 2, atol=1e-15)
