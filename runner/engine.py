@@ -179,7 +179,8 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     """:func:`step_loop` through a compiled step (:mod:`runner.compile`), same contract.
 
     Runs in chunks so the sink (log, recording) sees every step taken, also
-    when a non-finite signal or Ctrl-C stops the run inside a chunk.
+    when a non-finite signal or Ctrl-C stops the run inside a chunk. A sink
+    with a ``rows(k0, R)`` method gets each chunk's rows at once.
     """
     from runner.compile import CHUNK_STEPS, NonFinite
 
@@ -187,11 +188,16 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     Ts = plan.Ts
     rows: list | None = [] if sink is not None else None
 
+    bulk = getattr(sink, "rows", None)
+
     def feed(k0: int) -> None:
         if rows:
             R = np.asarray(rows, dtype=float).reshape(len(rows), -1)
-            for i in range(len(R)):
-                sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
+            if bulk is not None:
+                bulk(k0, R)
+            else:
+                for i in range(len(R)):
+                    sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
             plan.S[0] = R[-1]
             rows.clear()
 
@@ -277,13 +283,25 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         log = _open_log(plan, log_path, metadata) if log_path is not None else None
         taken = 0
 
-        def sink(k: int, t: float, S: np.ndarray) -> None:
-            nonlocal taken
-            taken = k + 1
-            if record:
-                rec[k] = S[:, rec_cols]
-            if log is not None:
-                log.append(k, t, S[0])
+        class Sink:
+            def __call__(self, k: int, t: float, S: np.ndarray) -> None:
+                nonlocal taken
+                taken = k + 1
+                if record:
+                    rec[k] = S[:, rec_cols]
+                if log is not None:
+                    log.append(k, t, S[0])
+
+            def rows(self, k0: int, R: np.ndarray) -> None:
+                nonlocal taken
+                taken = k0 + len(R)
+                if record:
+                    rec[k0:taken, 0, :] = R[:, rec_cols]
+                if log is not None:
+                    for i in range(len(R)):
+                        log.append(k0 + i, (k0 + i) * diagram.Ts, R[i])
+
+        sink = Sink()
 
         status, error = "ok", None
         try:
