@@ -17,19 +17,23 @@ computed here, independently of the code under test:
    (F +- tau/d)/2 inside 0..10 N (the Mixer never clips), every z step ending
    within 0.05 m (1 % of the 5 m swing), the altitude within 0.25 m of h_r
    while the lateral moves tilt the thrust, and, with z_r held still, zero
-   steady-state error and the observers' estimation error decaying to zero;
-   the plain observer's steady error under a torque disturbance equal to
-   -(A - L C)^-1 B d, and the disturbance observers' dhat equal to the applied
-   disturbance plus the model's hover error (d_F + (M_model - M) g);
-3. robustness: one batch of 20 plants drawn with alpha = 0.2 per diagram, every
+   steady-state error and the observers' estimation error decaying to zero
+   (but for the wind's, 3.);
+3. the wind, a constant lateral force F_wind on z (the VTOL's F_wind input):
+   the state feedback's lateral integrator rejects it (closed-loop DC gain
+   from F_wind to z zero, nonzero without the integrator) and the VTOL leans
+   into it, tan(theta) = F_wind / ((mc+2mr) g); the plain observer keeps the
+   steady error -(A - L C)^-1 w, with w = [0, 0, g theta, 0] the linear
+   model's miss at that tilt; the disturbance observers' dhat_F equals the altitude disturbance
+   plus the model's hover error, while the lateral one, whose disturbance
+   enters through the torque and cannot represent a lateral force, settles
+   on the equivalent torque and steady error of -(A2 - L2 C2)^-1 [w; 0],
+   z still reaching z_r through the integrator on the measured z;
+4. robustness: one batch of 20 plants drawn with alpha = 0.2 per diagram, every
    run finite, every z step ending within 0.05 m and h within its tolerance;
-4. loopshaping: PM, GM and crossover of the three loops (the outer one through
+5. loopshaping: PM, GM and crossover of the three loops (the outer one through
    the closed inner loop) with ``control.stability_margins`` from the diagram's
    controller blocks and plant models, and the tracking and noise bands.
-
-The VTOL block has no lateral-force input, so the diagrams apply the wind as a
-torque on the lateral dynamics (see their descriptions); the tests check what
-the diagrams say they do.
 """
 
 from __future__ import annotations
@@ -65,8 +69,8 @@ ZETA = 0.707
 OBS_FACTOR = 5.0
 DIST_POLE = -1.0
 H_DIST = 1.0  # F.14: hddot += 1 m/s^2
-V_WIND = 1.0  # F.14: 1 m/s, applied as the drag torque mu * v_wind
-D_TAU_WIND = 0.1  # F.12
+V_WIND = 1.0  # F.14: 1 m/s, applied as the lateral force of its drag, mu * v_wind
+F_WIND = {"statefeedback": 0.1, "observer": 0.0, "dist_observer": MU * V_WIND, "loopshape": 0.0}  # F.12: 0.1 N
 PM_SPEC = 60.0
 WC = {"h": 3.0, "theta": 15.0, "z": 1.5}
 
@@ -199,6 +203,29 @@ def estimation_errors(result, row: int = 0):
     return x[:, LON] - sig(result, "obs_lon", "xhat", row), x[:, LAT] - sig(result, "obs_lat", "xhat", row)
 
 
+def lean(F_wind: float, mass: float = MASS) -> float:
+    """Roll angle at rest in the wind: thrust T with T sin(theta) = F_wind, T cos(theta) = mass g."""
+    return math.atan2(F_wind, mass * G)
+
+
+def wind_miss(F_wind: float, mass: float = MASS) -> np.ndarray:
+    """w such that the resting plant obeys 0 = A x + B tau + w in the lateral design model.
+
+    At rest the true zddot is 0, the model's -g theta, so w = [0, 0, g theta, 0].
+    """
+    return np.array([0.0, 0.0, G * lean(F_wind, mass), 0.0])
+
+
+def lateral_do_steady_error(diagram, F_wind: float, mass: float = MASS) -> np.ndarray:
+    """[x - xhat; d - dhat] at rest from 0 = (A2 - L2 C2) [e; e_d] + [w; 0] (no torque acts, d = 0)."""
+    A, B, C, _ = lat_model()
+    obs = diagram.blocks["obs_lat"].p
+    L2 = np.vstack([np.asarray(obs["L"]), np.asarray(obs["Ld"])])
+    A2 = np.block([[A, B], [np.zeros((1, 5))]])
+    C2 = np.hstack([C, np.zeros((2, 1))])
+    return -np.linalg.solve(A2 - L2 @ C2, np.append(wind_miss(F_wind, mass), 0.0))
+
+
 # -- 0. the catalog loads -----------------------------------------------------------------------
 
 
@@ -269,18 +296,25 @@ def test_observer_gains_place_the_observer_poles(design, loop):
     np.testing.assert_allclose(L, np.asarray(ct.place(A.T, C.T, poles)).T, rtol=1e-5)
 
 
-@pytest.mark.parametrize("design, d_F, d_tau", [
-    ("statefeedback", 0.0, D_TAU_WIND),
-    ("observer", 0.0, 0.0),
-    ("dist_observer", MASS * H_DIST, MU * V_WIND),
-])
-def test_disturbances_are_the_books(design, d_F, d_tau):
-    """An external force d_F and torque d_tau, split on the rotors as fr += d_F/2 + d_tau/(2d),
-    fl += d_F/2 - d_tau/(2d)."""
-    blocks = load(path(design)).blocks
-    fr, fl = (float(blocks[b].p["amplitude"][0]) for b in ("wind_r", "wind_l"))
-    assert fr + fl == pytest.approx(d_F, abs=1e-12)
-    assert D * (fr - fl) == pytest.approx(d_tau, abs=1e-12)
+@pytest.mark.parametrize("design", STATE_DESIGNS)
+def test_disturbances_are_the_books(design):
+    """The wind is a constant lateral force into vtol.F_wind; the F.14 altitude disturbance an
+    external vertical force d_F, half on each rotor after the Mixer; nothing else."""
+    diagram = load(path(design))
+    blocks, wiring = diagram.blocks, diagram.wiring
+    assert blocks["vtol"].p["wind"] is True
+    assert wiring[("vtol", "F_wind")] == ("wind", "out")
+    assert diagram.types["wind"] == "Constant"
+    assert float(blocks["wind"].p["value"][0]) == pytest.approx(F_WIND[design], rel=1e-15)
+    split = [b for b, t in diagram.types.items() if t == "Disturbance"]
+    if design == "dist_observer":
+        assert sorted(split) == ["alt_l", "alt_r"]
+        assert wiring[("vtol", "fr")] == ("alt_r", "out") and wiring[("vtol", "fl")] == ("alt_l", "out")
+        for b in split:
+            assert float(blocks[b].p["amplitude"][0]) == pytest.approx(MASS * H_DIST / 2, rel=1e-15)
+    else:
+        assert split == []
+        assert wiring[("vtol", "fr")] == ("mixer", "fr") and wiring[("vtol", "fl")] == ("mixer", "fl")
 
 
 # loopshaping design rules, applied with python-control's own frequency responses
@@ -406,62 +440,113 @@ def test_zero_steady_state_error_with_z_r_still(runs, design):
     x = sig(result, "vtol", "state")[-1]
     assert abs(x[1] - H_STEP) < 1e-3
     assert abs(x[0] - 3.0) < 1e-3
-    assert abs(x[2]) < 1e-4
+    assert abs(x[2] - lean(F_WIND[design])) < 1e-6
 
 
-def test_statefeedback_rejects_the_wind_torque(runs):
-    _, result = still(runs, "statefeedback")
-    tau = sig(result, "ctrl_lat", "u")
-    assert tau[-1] == pytest.approx(-D_TAU_WIND, abs=1e-4)  # the integrator supplies the opposite torque
+def steady_estimation_errors(design: str, diagram):
+    """Where the estimation errors settle at rest, nominal plant: zero, except the lateral one of
+    the disturbance observer, which the wind drives (it is not a torque)."""
+    if design == "observer":
+        return np.zeros(2), np.zeros(4)
+    return np.zeros(2), lateral_do_steady_error(diagram, F_WIND[design])[:4]
 
 
 @pytest.mark.parametrize("design", ["observer", "dist_observer"])
-def test_estimation_error_decays_to_zero_when_still(runs, design):
-    _, result = still(runs, design)
+def test_estimation_error_settles_when_still(runs, design):
+    diagram, result = still(runs, design)
     e_lon, e_lat = estimation_errors(result)
-    assert np.max(np.abs(e_lat[:300])) > 1e-4  # the move to z = 3 m disturbs the estimate
+    s_lon, s_lat = steady_estimation_errors(design, diagram)
+    assert np.max(np.abs(e_lat[:300] - s_lat)) > 1e-4  # the move to z = 3 m disturbs the estimate
     for k in (2499, len(result.t) - 1):
-        assert np.max(np.abs(e_lon[k])) < 1e-5
-        assert np.max(np.abs(e_lat[k])) < 1e-5
+        assert np.max(np.abs(e_lon[k] - s_lon)) < 1e-5
+        assert np.max(np.abs(e_lat[k] - s_lat)) < 1e-5
 
 
 @pytest.mark.parametrize("design", ["observer", "dist_observer"])
 def test_estimation_error_grows_with_each_move_and_decays(runs, design):
-    _, result = nominal(runs, design)
+    diagram, result = nominal(runs, design)
     e_lon, e_lat = estimation_errors(result)
+    s_lon, s_lat = steady_estimation_errors(design, diagram)
     for a, b in half_periods(len(result.t))[1:]:
-        for e in (e_lon, e_lat):
+        for e in (e_lon - s_lon, e_lat - s_lat):
             peak = np.max(np.abs(e[a:b]))
             assert np.max(np.abs(e[b - 1])) < 0.05 * peak
 
 
-def test_plain_observer_keeps_a_steady_error_under_a_disturbance(runs):
-    diagram, result = still(runs, "observer", d_tau=D_TAU_WIND)
-    A, B, C, _ = lat_model()
+# -- 3. the wind --------------------------------------------------------------------------------
+
+
+def test_wind_is_rejected_only_through_the_lateral_integrator():
+    """Linear closed loop of the lateral design with the wind's input E = [0; 0; 1/M; 0]."""
+    import control as ct
+
+    A, B, _, Cr = lat_model()
+    E = np.array([[0.0], [0.0], [1 / MASS], [0.0]])
+    K, ki, A1, B1 = controller_gains("lat")
+    E1 = np.vstack([E, [[0.0]]])
+    x_ss = -np.linalg.solve(A1 - B1 @ np.hstack([K, [[ki]]]), E1[:, 0])  # per newton of wind
+    assert abs(x_ss[0]) < 1e-12  # z
+    assert x_ss[1] == pytest.approx(1 / (MASS * G), rel=1e-12)  # theta: the lean
+    K0 = np.atleast_2d(np.asarray(ct.acker(A, B, controller_poles("lat")[:4]), dtype=float))
+    z_without = (Cr @ -np.linalg.solve(A - B @ K0, E[:, 0])).item()
+    assert abs(z_without) > 0.01  # the same poles without the integrator: the wind pushes z away
+
+
+@pytest.mark.parametrize("alpha", [0.0, 0.2])
+def test_statefeedback_rejects_the_wind_force(runs, alpha):
+    diagram, result = still(runs, "statefeedback", alpha=alpha)
+    values = diagram.blocks["vtol"].values
+    mass = values["mc"][0] + 2 * values["mr"][0]
+    x = sig(result, "vtol", "state")[-1]
+    assert abs(x[0] - 3.0) < 1e-6
+    assert x[2] == pytest.approx(lean(F_WIND["statefeedback"], mass), rel=1e-6)
+    assert abs(sig(result, "ctrl_lat", "u")[-1]) < 1e-8  # at rest no torque: the tilt holds
+
+
+def test_plain_observer_keeps_a_steady_error_under_the_wind(runs):
+    F_wind = F_WIND["statefeedback"]  # F.12's wind, 0.1 N
+    diagram, result = still(runs, "observer", F_wind=F_wind)
+    A, _, C, _ = lat_model()
     L = np.asarray(diagram.blocks["obs_lat"].p["L"])
-    e_ss = -np.linalg.solve(A - L @ C, B[:, 0] * D_TAU_WIND)  # e' = (A - L C) e + B d at rest
-    _, e_lat = estimation_errors(result)
-    assert np.max(np.abs(e_ss)) > 0.1
-    np.testing.assert_allclose(e_lat[-1], e_ss, rtol=1e-4, atol=1e-7)
-    z = sig(result, "vtol", "state")[:, 0]
-    assert abs(z[-1] - 3.0) < 1e-3  # the integrator on the measured z still tracks
+    e_ss = -np.linalg.solve(A - L @ C, wind_miss(F_wind))  # e' = (A - L C) e + w at rest
+    # altitude: the model's hddot = (F - F_e)/M misses the true 0 by the extra thrust of the lean
+    A_h, _, C_h, _ = lon_model()
+    w_h = np.array([0.0, -(math.hypot(MASS * G, F_wind) - MASS * G) / MASS])
+    e_h_ss = -np.linalg.solve(A_h - np.asarray(diagram.blocks["obs_lon"].p["L"]) @ C_h, w_h)
+    e_lon, e_lat = estimation_errors(result)
+    assert np.max(np.abs(e_ss)) > 1e-3  # far above the 1e-5 to which the undisturbed error decays
+    np.testing.assert_allclose(e_lat[-1], e_ss, rtol=1e-4, atol=1e-8)
+    np.testing.assert_allclose(e_lon[-1], e_h_ss, rtol=1e-3, atol=1e-9)
+    x = sig(result, "vtol", "state")[-1]
+    assert abs(x[0] - 3.0) < 1e-6 and abs(x[1] - H_STEP) < 1e-6  # the integrators on the measured h, z track
+    assert x[2] == pytest.approx(lean(F_wind), rel=1e-6)
 
 
 @pytest.mark.parametrize("alpha", [0.0, 0.2])
 def test_disturbance_estimates(runs, alpha):
-    """dhat -> the applied disturbance plus the model's error at hover (nominal: exactly the disturbance)."""
+    """dhat_F -> the altitude disturbance plus the model's error at hover; the lateral observer,
+    which can only explain a torque, -> the equivalent torque of the wind and a steady error."""
     diagram, result = still(runs, "dist_observer", alpha=alpha)
     values = diagram.blocks["vtol"].values
     mass = values["mc"][0] + 2 * values["mr"][0]
     assert (mass != MASS) == (alpha > 0)
+    F_wind = MU * V_WIND  # the diagram's nominal mu
+    thrust = math.hypot(mass * G, F_wind)  # total thrust at rest, leaning into the wind
     dhat_F, dhat_tau = sig(result, "obs_lon", "dhat"), sig(result, "obs_lat", "dhat")
-    assert dhat_F[-1] == pytest.approx(MASS * H_DIST + (MASS - mass) * G, abs=1e-5)
-    assert dhat_tau[-1] == pytest.approx(MU * V_WIND, abs=1e-6)
+    assert dhat_F[-1] == pytest.approx(MASS * H_DIST + MASS * G - thrust, abs=1e-5)
+    steady = lateral_do_steady_error(diagram, F_wind, mass)
+    assert dhat_tau[-1] == pytest.approx(-steady[4], rel=1e-4)  # no torque acts: dhat = -(d - dhat)
+    assert abs(steady[4]) > 1e-3
     e_lon, e_lat = estimation_errors(result)
-    assert np.max(np.abs(e_lon[-1])) < 1e-5 and np.max(np.abs(e_lat[-1])) < 1e-5
+    assert np.max(np.abs(e_lon[-1])) < 1e-5
+    np.testing.assert_allclose(e_lat[-1], steady[:4], rtol=1e-4, atol=1e-8)
+    x = sig(result, "vtol", "state")[-1]
+    assert abs(x[0] - 3.0) < 1e-6  # the integrator on the measured z: z = z_r although zhat misses it
+    assert abs(steady[0]) > 1e-3  # by this much, which an integrator on zhat would leave in z
+    assert x[2] == pytest.approx(lean(F_wind, mass), rel=1e-6)
 
 
-# -- 3. robustness ------------------------------------------------------------------------------
+# -- 4. robustness ------------------------------------------------------------------------------
 
 
 @pytest.mark.slow
@@ -479,7 +564,7 @@ def test_twenty_uncertain_plants_track(design):
     assert np.max(np.abs(x[-1, :, 1] - H_STEP)) < h_tol
 
 
-# -- 4. loopshaping margins and bands -----------------------------------------------------------
+# -- 5. loopshaping margins and bands -----------------------------------------------------------
 
 
 def loops(diagram) -> dict:
