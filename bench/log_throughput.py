@@ -86,6 +86,8 @@ def synthetic_case(n_steps: int, width: int, n_channels: int = 10):
 
 
 def time_log(path: Path, channels, rows, text: str, kwargs: dict, repeat: int) -> dict:
+    """Construction to close() of a log of ``rows``, best of ``repeat``; ``append_us_per_step``
+    is the wall time of the append loop alone, what the simulation's process pays per step."""
     best = None
     for _ in range(repeat):
         c0, p0, t0 = children_cpu(), time.process_time(), time.perf_counter()
@@ -94,31 +96,19 @@ def time_log(path: Path, channels, rows, text: str, kwargs: dict, repeat: int) -
         append = log.append
         for k, row in enumerate(rows):
             append(k, k * 0.01, row)
+        appended = time.perf_counter()
         log.close()
         wall = time.perf_counter() - t0
         cpu_parent, cpu_child = time.process_time() - p0, children_cpu() - c0
         if best is None or wall < best["seconds"]:
-            best = {"seconds": wall, "cpu_parent_s": cpu_parent, "cpu_writer_s": cpu_child}
+            best = {"seconds": wall, "cpu_parent_s": cpu_parent, "cpu_writer_s": cpu_child,
+                    "append_us_per_step": (appended - t0) / len(rows) * 1e6}
     messages = len(rows) * len(channels)
-    size = path.stat().st_size
     best.update(steps=len(rows), channels=len(channels), messages=messages,
                 messages_per_s=messages / best["seconds"],
                 messages_per_cpu_s=messages / (best["cpu_parent_s"] + best["cpu_writer_s"]),
-                append_us_per_step=None, file_bytes=size)
+                file_bytes=path.stat().st_size)
     return best
-
-
-def time_append(channels, rows, text: str, kwargs: dict, tmp: Path) -> float:
-    """us per append() call alone: the part of the cost the simulation itself pays per step."""
-    log = McapLog(tmp / "append.mcap", channels=channels, row_width=rows.shape[1], diagram_text=text,
-                  diagram_name="bench", metadata={}, **kwargs)
-    append = log.append
-    t0 = time.perf_counter()
-    for k, row in enumerate(rows):
-        append(k, k * 0.01, row)
-    seconds = time.perf_counter() - t0
-    log.close()
-    return seconds / len(rows) * 1e6
 
 
 class _Sync(McapLog):
@@ -126,8 +116,10 @@ class _Sync(McapLog):
         super().__init__(*args, background=False, **kwargs)
 
 
-def time_flagship(t_final: float, engine: str, log: str, tmp: Path, repeat: int) -> float:
-    best = float("inf")
+def time_flagship(t_final: float, engine: str, log: str, tmp: Path, repeat: int) -> dict:
+    """us per step through simulate (compile and log included): wall, this process's CPU and
+    the writer process's CPU, of the run with the best wall time."""
+    best = None
     original = runner.log.McapLog
     for i in range(repeat):
         d = load(FLAGSHIP, t_final=t_final)
@@ -135,14 +127,18 @@ def time_flagship(t_final: float, engine: str, log: str, tmp: Path, repeat: int)
         if log == "on, background=False":
             runner.log.McapLog = _Sync
         try:
-            t0 = time.perf_counter()
+            c0, p0, t0 = children_cpu(), time.process_time(), time.perf_counter()
             res = simulate(d, log_path=path, engine=engine)
-            seconds = time.perf_counter() - t0
+            wall, cpu, writer = (time.perf_counter() - t0, time.process_time() - p0,
+                                 children_cpu() - c0)
         finally:
             runner.log.McapLog = original
         if res.status != "ok":
             raise RuntimeError(str(res.error))
-        best = min(best, seconds / res.steps * 1e6)
+        row = {"us_per_step": wall / res.steps * 1e6, "cpu_us_per_step": cpu / res.steps * 1e6,
+               "writer_cpu_us_per_step": writer / res.steps * 1e6}
+        if best is None or row["us_per_step"] < best["us_per_step"]:
+            best = row
     return best
 
 
@@ -166,7 +162,6 @@ def main() -> int:
         for case, (channels, rows, text) in cases.items():
             for mode, kwargs in MODES:
                 row = time_log(tmp / "t.mcap", channels, rows, text, kwargs, args.repeat)
-                row["append_us_per_step"] = time_append(channels, rows, text, kwargs, tmp)
                 result["throughput"][f"{case}, {mode}"] = row
                 print(f"{case:24s} {mode:17s} {row['messages_per_s']:11,.0f} {row['messages_per_cpu_s']:10,.0f} "
                       f"{row['cpu_parent_s']:9.3f} {row['cpu_writer_s']:10.3f} {row['append_us_per_step']:10.2f} "
@@ -180,16 +175,20 @@ def main() -> int:
             t0 = time.perf_counter()
             hand_loop(params, d.Ts, d.n_steps)
             hand = min(hand, (time.perf_counter() - t0) / steps * 1e6)
-        result["flagship"]["hand-written numpy loop"] = hand
+        result["flagship"]["hand-written numpy loop"] = {"us_per_step": hand}
         logs = ["off", "on"] + (["on, background=False"] if HAS_MODES else [])
         for engine in ("compiled", "interpreted"):
             for log in logs:
                 result["flagship"][f"engine {engine}, log {log}"] = time_flagship(
                     args.t_final, engine, log, tmp, args.repeat)
     print(f"\nflagship satellite_loopshape, {steps} steps (t_final {args.t_final:g} s), best of {args.repeat}")
-    print(f"{'variant':40s} {'us/step':>9s} {'x hand loop':>12s}")
-    for name, us in result["flagship"].items():
-        print(f"{name:40s} {us:9.2f} {us / hand:12.2f}")
+    print(f"{'variant':42s} {'us/step':>9s} {'x hand loop':>12s} {'CPU this':>9s} {'CPU writer':>11s}")
+    for name, row in result["flagship"].items():
+        us = row["us_per_step"]
+        row["ratio_vs_hand_numpy"] = us / hand
+        cpu = "".join(f" {row[key]:9.2f}  " if key in row else "" for key in
+                      ("cpu_us_per_step", "writer_cpu_us_per_step"))
+        print(f"{name:42s} {us:9.2f} {us / hand:12.2f}{cpu}")
     if args.json:
         out = Path(args.json)
         out.parent.mkdir(parents=True, exist_ok=True)

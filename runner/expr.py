@@ -98,11 +98,11 @@ def obsv(A, C):
     if A_.ndim != 2 or C_.ndim != 2 or A_.shape[1] != n or C_.shape[1] != n:
         return np.asarray(_control().obsv(A, C), dtype=float)  # raises python-control's dimension error
     p = C_.shape[0]
-    O = np.zeros((n * p, n))
-    O[:p, :] = C_
+    Ob = np.zeros((n * p, n))
+    Ob[:p, :] = C_
     for k in range(1, n):
-        O[k * p:(k + 1) * p, :] = np.dot(O[(k - 1) * p:k * p, :], A_)
-    return O
+        Ob[k * p:(k + 1) * p, :] = np.dot(Ob[(k - 1) * p:k * p, :], A_)
+    return Ob
 
 
 def lqr(A, B, Q, R):

@@ -197,7 +197,7 @@ class LogWriterError(RuntimeError):
     """The writer process of a log failed, died or stopped answering; the log is incomplete."""
 
 
-@dataclass(frozen=True)
+@dataclass(frozen=True, eq=False)
 class _FileSpec:
     """Everything needed to write one log file; plain data, so it pickles to a spawned process."""
 
@@ -411,8 +411,15 @@ _WRITER_TIMEOUT = 60.0
 """Seconds the simulation waits for the writer process to answer before giving up on it."""
 _MAX_PENDING_BYTES = 32 * 2 ** 20
 """Rows held for the writer process beyond which :meth:`McapLog.append` waits for it."""
+_POLL_STEPS = 64
+"""Steps between looks at the writer process's answers while chunks wait for it."""
 _BACKGROUND_MIN_CHUNK = 500
 """Smallest ``chunk_steps`` for which the default mode hands chunks to a writer process."""
+
+
+_START_METHODS = ("fork", "spawn")
+"""Start methods under which the writer process is out of reach of Ctrl-C from its start
+(a forkserver child gets the server's signal mask and handlers, not ours)."""
 
 
 def _default_start_method() -> str:
@@ -495,6 +502,12 @@ class _WriterProcess:
         self._part_path = spec.part_path
         self._conn, child_conn = ctx.Pipe()
         inherited = self._conn if start_method == "fork" else None
+        if start_method == "spawn":
+            from multiprocessing import resource_tracker
+
+            # A spawned process needs the resource tracker, and starting that unblocks
+            # SIGINT in this thread: started first, it cannot undo the block below.
+            resource_tracker.ensure_running()
         self._process = ctx.Process(target=_writer_main, args=(child_conn, spec, inherited),
                                     name=f"McapLog writer ({os.path.basename(path)})", daemon=True)
         try:
@@ -517,6 +530,14 @@ class _WriterProcess:
         self._pending.append(("rows", times, seqs, rows))
         self._pending_bytes += times.nbytes + seqs.nbytes + rows.nbytes
         self._advance(lambda: self._pending_bytes <= _MAX_PENDING_BYTES)
+
+    def answered_while_chunks_wait(self) -> bool:
+        return bool(self._pending) and self._conn.poll(0)
+
+    def poll(self) -> None:
+        """Take the answers and hand the next waiting chunk over now, rather than at the
+        next full buffer, so the process does not sit idle."""
+        self._advance(lambda: True)
 
     def finish(self, status: str, message: str, steps: int) -> None:
         """Send every chunk and the finish message, wait until the file is closed, join."""
@@ -625,9 +646,10 @@ class McapLog:
         ``chunk_steps >= 500`` and this process may have children (not a daemonic
         multiprocessing worker). A run shorter than one buffer never starts a process.
     start_method : str or None
-        multiprocessing start method of the writer process; default ``"fork"`` on Linux,
-        ``"spawn"`` elsewhere (spawn re-imports the main module of the program, which must
-        then guard its top-level code with ``if __name__ == "__main__"``).
+        multiprocessing start method of the writer process, ``"fork"`` or ``"spawn"``;
+        default ``"fork"`` on Linux, ``"spawn"`` elsewhere (spawn re-imports the main
+        module of the program, which must then guard its top-level code with
+        ``if __name__ == "__main__"``, and starts multiprocessing's resource tracker).
 
     Used as a context manager, leaving the block closes the log with status ``"ok"``,
     ``"interrupted"`` (KeyboardInterrupt) or ``"error"`` and the exception text.
@@ -651,7 +673,7 @@ class McapLog:
         if start_method is not None:
             import multiprocessing
 
-            methods = multiprocessing.get_all_start_methods()
+            methods = [m for m in _START_METHODS if m in multiprocessing.get_all_start_methods()]
             if start_method not in methods:
                 raise ValueError(f"start_method must be one of {methods}, got {start_method!r}")
         self._check_channels(channels, row_width)
@@ -773,6 +795,10 @@ class McapLog:
         if self._n == self.chunk_steps:
             with _sigint_deferred():
                 self._write_buffered()
+        elif (self._process is not None and not self._n % _POLL_STEPS
+              and self._process.answered_while_chunks_wait()):
+            with _sigint_deferred():
+                self._poll_process()
 
     def _write_buffered(self) -> None:
         if self._decide_at_first_chunk:
@@ -790,6 +816,13 @@ class McapLog:
         self._new_buffers()
         try:
             self._process.submit(times, seqs, rows)
+        except LogWriterError as exc:
+            self._give_up(exc)
+            raise
+
+    def _poll_process(self) -> None:
+        try:
+            self._process.poll()
         except LogWriterError as exc:
             self._give_up(exc)
             raise

@@ -52,8 +52,8 @@ the batch dimension. A continuous variable (uniform, normal) makes every
 sample its own group: one diagram load (~30 ms for the flagship) and one
 batch-1 run per sample, correct but N single runs: a group of one sample runs
 the compiled step (:mod:`runner.compile`, about 7x the batch-1 interpreted
-engine on the flagship) where every block has one, else the interpreted
-engine; the ``engine`` column says which. A diagram with an ``FMU`` block
+engine on the flagship; blocks without a compiled form run their own methods
+inside it); the ``engine`` column says which engine ran a sample. A diagram with an ``FMU`` block
 cannot batch at all (an FMU instance holds one state): each sample runs with
 batch 1, interpreted, and its own group seed, on one FMU instance per
 process, reset between samples with :meth:`blocks.fmu.FMU.reset` (a new
@@ -64,8 +64,8 @@ Per-sample results
 ------------------
 One table row per sample: ``sample``, ``chunk``, ``seed`` (the group's diagram
 seed), ``row`` (the sample's batch row), ``engine`` (``interpreted`` or
-``compiled``; empty when the sample did not load), the ``--vary`` values (column = the
-parameter's name), the drawn plant constants (``block.constant`` for every
+``compiled``; empty when the sample did not load), the ``--vary`` values
+(column = the parameter's name), the drawn plant constants (``block.constant`` for every
 uncertain constant of each plant with alpha > 0, read from the plant's
 ``values``), then per declared response ``<name>.rise_time`` [s],
 ``.overshoot`` [%], ``.settling_time`` [s], ``.ss_error``, ``.peak_effort``
@@ -128,7 +128,15 @@ import numpy as np
 from runner.diagram import Diagram, Port, load
 from runner.errors import DiagramError, SimulationError
 
-DEFAULT_BATCH_SIZE = 250
+DEFAULT_BATCH_SIZE = 1000
+"""Samples per chunk. Each chunk pays the interpreter's per-step cost once
+(about 140 us a step on the flagship, 2.8 s for its 20001 steps) on top of
+about 0.27 us per sample and step, so in-process bigger chunks are faster:
+1000 samples of the flagship took 7.6 s of CPU in one chunk, 9.4 s in chunks
+of 500, 12.6 s in chunks of 250 (bench/sweep.py). A chunk holds its response
+signals at every step, 8 bytes x steps x batch per signal (480 MB for the
+flagship's three at 1000 x 20001): lower it for long runs, and to at most
+N/workers to keep every Dask worker busy."""
 DEFAULT_BAND_POINTS = 1000
 PERCENTILES = (5, 50, 95)
 METRICS = ("rise_time", "overshoot", "settling_time", "ss_error", "peak_effort")
@@ -411,17 +419,17 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
 
 # -- running a chunk (worker or this process) ---------------------------------------------------
 
-_TEXT_SHA: dict[str, str] = {}
-
-
 def _check_diagram_file(task: ChunkTask) -> None:
-    if _TEXT_SHA.get(task.path) != task.sha256:
-        try:
-            text = Path(task.path).read_text(encoding="utf-8")
-        except OSError as exc:
-            raise SweepError(f"{task.path}: cannot read the diagram on this worker: {exc.strerror or exc}") from None
-        _TEXT_SHA[task.path] = hashlib.sha256(text.encode("utf-8")).hexdigest()
-    if _TEXT_SHA[task.path] != task.sha256:
+    """Fail the sweep (not the samples) when a worker cannot read the diagram the sweep started with."""
+    try:
+        text = Path(task.path).read_text(encoding="utf-8")
+    except OSError as exc:
+        raise SweepError(f"{task.path}: cannot read the diagram on this worker: {exc.strerror or exc}") from None
+    _check_text(task, text)
+
+
+def _check_text(task: ChunkTask, text: str) -> None:
+    if hashlib.sha256(text.encode("utf-8")).hexdigest() != task.sha256:
         raise SweepError(f"{task.path}: the diagram on this worker differs from the one the sweep "
                          "started with (changed, or another file at that path)")
 
@@ -437,8 +445,27 @@ def _groups(task: ChunkTask) -> list[list[int]]:
 
 
 def _load_group(task: ChunkTask, values: dict[str, Any], seed: int) -> Diagram:
-    return load(task.path, overrides={**task.overrides, **values}, t_final=task.t_final, seed=seed,
-                allow_user_blocks=task.allow_user_blocks, block_overrides=task.block_overrides)
+    diagram = load(task.path, overrides={**task.overrides, **values}, t_final=task.t_final, seed=seed,
+                   allow_user_blocks=task.allow_user_blocks, block_overrides=task.block_overrides)
+    _check_text(task, diagram.text)  # the text this load used, so no change slips in after the check
+    return diagram
+
+
+_SCRATCH: dict[str, np.ndarray] = {}
+
+
+def _scratch(name: str, shape: tuple[int, ...]) -> np.ndarray:
+    """An uninitialized array of ``shape`` reusing this process's buffer ``name``.
+
+    Fresh memory costs a page fault per 4 kB on first touch, which on a
+    virtual machine is as slow as the simulation itself at this size; the
+    groups and chunks a process runs one after another reuse one buffer.
+    """
+    size = math.prod(shape)
+    buf = _SCRATCH.get(name)
+    if buf is None or buf.size < size:
+        buf = _SCRATCH[name] = np.empty(size)
+    return buf[:size].reshape(shape)
 
 
 class _Recorder:
@@ -447,23 +474,26 @@ class _Recorder:
     The response signals end up as ``resp[row, column, step]``, so each row's
     metrics read contiguous arrays; they are collected ``_BLOCK`` steps at a
     time and transposed a block at a time (a cache-sized transpose, unlike one
-    strided gather per row). Call :meth:`finish` after the loop.
+    strided gather per row). The band points go straight into the chunk's
+    array ``bands[:, band_rows]``. The compiled step hands over its rows a
+    chunk at a time (:meth:`rows`). Call :meth:`finish` after the loop.
     """
 
     _BLOCK = 64
 
     def __init__(self, plan, response_ports: list[Port], band_ports: list[Port], stride: int,
-                 trace_rows: list[int]):
+                 trace_rows: list[int], bands: np.ndarray, band_rows: list[int]):
         n = plan.n_steps + 1
         batch = plan.batch
         self.resp_cols = plan.columns(response_ports)
         self.band_cols = plan.columns(band_ports)
         self.stride = stride
-        self.resp = np.empty((batch, len(self.resp_cols), n))
-        self._block = np.empty((min(self._BLOCK, n), batch, len(self.resp_cols)))
+        self.resp = _scratch("resp", (batch, len(self.resp_cols), n))
+        self._block = _scratch("block", (min(self._BLOCK, n), batch, len(self.resp_cols)))
         self._k0 = 0
         self.steps = 0
-        self.band = np.full((-(-n // stride), batch, len(self.band_cols)), np.nan)
+        self.bands = bands
+        self.band_rows = np.asarray(band_rows)
         self.trace_rows = trace_rows
         self.trace = np.full((n, len(trace_rows), len(self.band_cols)), np.nan) if trace_rows else None
         self.bad_step = np.full(batch, -1)
@@ -476,7 +506,7 @@ class _Recorder:
         if j == len(self._block) - 1:
             self._flush()
         if k % self.stride == 0:
-            self.band[k // self.stride] = S[:, self.band_cols]
+            self.bands[k // self.stride, self.band_rows] = S[:, self.band_cols]
         if self.trace is not None:
             self.trace[k] = S[self.trace_rows][:, self.band_cols]
         if not np.isfinite(S.sum()):
@@ -484,6 +514,24 @@ class _Recorder:
             new = ~finite.all(axis=1) & (self.bad_step < 0)
             self.bad_step[new] = k
             self.bad_col[new] = np.argmin(finite[new], axis=1)
+
+    def rows(self, k0: int, R: np.ndarray) -> None:
+        """Steps ``k0 .. k0 + len(R) - 1`` of a batch-1 run at once (``R[i]`` the signal row of one step)."""
+        self.finish()
+        k1 = k0 + len(R)
+        self.resp[0, :, k0:k1] = R[:, self.resp_cols].T
+        self.steps = self._k0 = k1
+        ks = np.arange(k0, k1)
+        hit = ks % self.stride == 0
+        self.bands[ks[hit] // self.stride, self.band_rows[0]] = R[hit][:, self.band_cols]
+        if self.trace is not None:
+            self.trace[k0:k1, 0] = R[:, self.band_cols]
+        finite = np.isfinite(R)
+        bad = ~finite.all(axis=1)
+        if bad.any() and self.bad_step[0] < 0:
+            j = int(np.argmax(bad))
+            self.bad_step[0] = k0 + j
+            self.bad_col[0] = np.argmin(finite[j])
 
     def _flush(self) -> None:
         k1 = self.steps
@@ -579,17 +627,14 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
     try:
         with np.errstate(all="ignore"):
             plan = compile_plan(diagram, len(positions))
-            rec = _Recorder(plan, response_ports, list(diagram.log), task.band_stride, trace_rows)
+            rec = _Recorder(plan, response_ports, list(diagram.log), task.band_stride, trace_rows, bands,
+                            positions)
             if len(rec.band_cols) != task.band_width:
                 raise SimulationError("the logged signals have other widths with these parameter values")
-            # One sample: the compiled step where every block has one (the same code
-            # runs it in every mode, and `runner run --engine compiled` re-runs it).
+            # One sample: the compiled step (the same code runs it in every mode,
+            # and `runner run --engine compiled` re-runs it).
             if plan.batch == 1 and task.batchable:
                 step = choose_step(plan, "auto")
-                if step is None:
-                    # compiling tabulated the sources, drawing their noise: start afresh
-                    plan.finalize()
-                    plan = compile_plan(diagram, 1)
             if step is None:
                 step_loop(plan, rec, check_finite=False)
             else:
@@ -617,13 +662,13 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
             row[f"{b}.{name}"] = float(diagram.blocks[b].values[name][r])
         if rec.bad_step[r] >= 0:
             port = column_ports[rec.bad_col[r]]
+            t_bad = rec.bad_step[r] * diagram.Ts
             row.update(met_spec=False, status="non-finite",
-                       failures=f"non-finite value in '{port[0]}.{port[1]}' at t = {rec.bad_step[r] * diagram.Ts:.6g} s")
+                       failures=f"non-finite value in '{port[0]}.{port[1]}' at t = {t_bad:.6g} s")
         else:
             metrics, failures = _response_row(diagram, t, rec.resp, response_ports, r)
             row.update(metrics)
             row.update(met_spec=not failures, status="ok", failures="; ".join(failures))
-            bands[:, i] = rec.band[:, r]
     for j, r in enumerate(trace_rows):
         traces[task.samples[positions[r]]] = rec.trace[:, j]
     return rows
@@ -687,6 +732,12 @@ def release_instances() -> None:
 atexit.register(release_instances)
 
 
+def _release_process() -> None:
+    """After a sweep: free the FMU instances and the scratch buffers of this process."""
+    release_instances()
+    _SCRATCH.clear()
+
+
 # -- execution modes --------------------------------------------------------------------
 
 def _run_in_process(tasks: list[ChunkTask], progress) -> list[ChunkResult]:
@@ -697,7 +748,7 @@ def _run_in_process(tasks: list[ChunkTask], progress) -> list[ChunkResult]:
             if progress:
                 progress(len(results), len(tasks))
     finally:
-        release_instances()
+        _release_process()
     return results
 
 
@@ -722,9 +773,16 @@ def _run_on_client(client, tasks: list[ChunkTask], progress) -> list[ChunkResult
         return client.gather(futures)
     finally:
         try:
-            client.run(release_instances)
+            client.run(_release_process)
         except Exception:  # a cluster already gone has no instances left to free
             pass
+
+
+def _require_distributed(option: str) -> None:
+    from importlib.util import find_spec
+
+    if find_spec("distributed") is None:
+        raise SweepError(f"{option} needs Dask: pip install 'dask[distributed]' (the project's sweep extra)")
 
 
 def _run_local_cluster(tasks: list[ChunkTask], workers: int, progress) -> list[ChunkResult]:
@@ -763,6 +821,8 @@ def run_sweep(spec: SweepSpec, *, workers: int | None = None, scheduler: str | N
     """
     if workers is not None and workers < 1:
         raise SweepError(f"--workers must be at least 1, got {workers}")
+    if scheduler is not None or workers is not None:
+        _require_distributed("--scheduler" if scheduler is not None else "--workers")
     start = time.perf_counter()
     base, tasks, seed = prepare(spec, trace)
     if scheduler is not None:

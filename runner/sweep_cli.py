@@ -38,9 +38,10 @@ def add_sweep_command(subparsers, common: argparse.ArgumentParser) -> None:
     p.add_argument("--vary", action="append", default=[], metavar="NAME=DIST",
                    help="vary a diagram parameter: uniform(a,b), normal(mu,sigma) (random), list(v1,...), "
                         "grid(a,b,n) (cartesian product of all lists/grids, cycled over the samples); repeatable")
-    p.add_argument("--batch-size", type=int, default=250, metavar="B",
-                   help="samples per chunk (one batch; the unit of work on a cluster; part of the seeding); "
-                        "default 250")
+    p.add_argument("--batch-size", type=int, metavar="B",
+                   help="samples per chunk: one batch, the unit of work on a cluster, part of the seeding "
+                        "(default 1000; use at most N/workers on Dask, less for long runs: a chunk keeps its "
+                        "response signals at every step)")
     p.add_argument("--set", action="append", default=[], metavar="NAME=VALUE",
                    help="override a diagram parameter for every sample; repeatable")
     p.add_argument("--t-final", type=float, metavar="T", help="simulated time [s] of each sample")
@@ -48,7 +49,7 @@ def add_sweep_command(subparsers, common: argparse.ArgumentParser) -> None:
     where.add_argument("--workers", type=int, metavar="N", help="run on a local Dask cluster of N worker processes")
     where.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run on the Dask cluster of this scheduler")
     p.add_argument("--format", choices=("csv", "parquet"), default="csv", help="sample table format (default csv)")
-    p.add_argument("--band-points", type=int, default=1000, metavar="P",
+    p.add_argument("--band-points", type=int, metavar="P",
                    help="at most P time points in the percentile bands (default 1000)")
     p.add_argument("--allow-user-blocks", action="store_true",
                    help="allow block types given as 'module:Class' (runs that Python code)")
@@ -59,14 +60,16 @@ def cmd_sweep(args) -> int:
     from pathlib import Path
 
     from runner.cli import EXIT_OK, EXIT_SIM, InputError
-    from runner.sweep import ClusterError, SweepError, SweepSpec, parse_vary
+    from runner.sweep import DEFAULT_BAND_POINTS, DEFAULT_BATCH_SIZE, ClusterError, SweepError, SweepSpec, parse_vary
 
     try:
         if args.format == "parquet":
             _require_pyarrow()
         spec = SweepSpec(diagram=args.diagram, samples=args.samples, seed=args.seed, alpha=args.alpha,
                          vary=tuple(parse_vary(v) for v in args.vary), set_items=tuple(args.set),
-                         t_final=args.t_final, batch_size=args.batch_size, band_points=args.band_points,
+                         t_final=args.t_final,
+                         batch_size=DEFAULT_BATCH_SIZE if args.batch_size is None else args.batch_size,
+                         band_points=DEFAULT_BAND_POINTS if args.band_points is None else args.band_points,
                          allow_user_blocks=args.allow_user_blocks)
         out = Path(args.output)
         if out.exists() and not out.is_dir():
@@ -82,12 +85,12 @@ def cmd_sweep(args) -> int:
 
 
 def _require_pyarrow() -> None:
+    from importlib.util import find_spec
+
     from runner.sweep import SweepError
 
-    try:
-        import pyarrow  # noqa: F401
-    except ImportError:
-        raise SweepError("--format parquet needs pyarrow (pip install pyarrow), or use --format csv") from None
+    if find_spec("pyarrow") is None:
+        raise SweepError("--format parquet needs pyarrow (pip install pyarrow), or use --format csv")
 
 
 def _run(spec, args):
@@ -135,7 +138,10 @@ def _write_and_report(result, out, fmt: str) -> None:
         print(f"{failed} sample{'s' if failed > 1 else ''} did not run to the end (status non-finite/error, "
               "excluded from the bands)")
     row = result.rows[result.worst]
-    verdict = "met its spec" if row["met_spec"] else (row["failures"] or row["status"])
+    if row["met_spec"]:
+        verdict = "met its spec" if d.responses else "ran to the end"
+    else:
+        verdict = row["failures"] or row["status"]
     print(f"worst sample: {row['sample']} (chunk {row['chunk']}, seed {row['seed']}, row {row['row']}): {verdict}")
     errors = ", ".join(f"{r.name} {row[f'{r.name}.ss_error']:.3g}" for r in d.responses
                        if row.get(f"{r.name}.ss_error") is not None)

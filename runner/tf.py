@@ -13,7 +13,10 @@ take results back with :meth:`from_control`.
 An operation with anything but a real scalar or another
 :class:`TransferFunction` (a state-space system, an array, a complex number)
 is handed to python-control, so it behaves, and fails, exactly as it would
-there.
+there. One exception: ``H / G`` with ``H`` a python-control transfer function
+(MIMO or discrete time: the helpers return SISO continuous ones as this class)
+raises TypeError, because python-control's division tries to convert ``G``
+instead of deferring to it.
 """
 
 from __future__ import annotations

@@ -34,6 +34,7 @@ from runner import read_log
 from runner.diagram import load
 from runner.engine import simulate
 from runner.expr import resolve_parameters
+from runner.tf import TransferFunction
 
 ROOT = Path(__file__).resolve().parents[1]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
@@ -120,8 +121,10 @@ def satellite_rhs(t, x, tau):
 
 @pytest.fixture(scope="module")
 def params() -> dict:
+    """The diagram's parameters, transfer functions as python-control's (the checks below use it)."""
     doc = json.loads(FLAGSHIP.read_text(encoding="utf-8"))
-    return resolve_parameters(doc["parameters"])
+    return {name: value.to_control() if isinstance(value, TransferFunction) else value
+            for name, value in resolve_parameters(doc["parameters"]).items()}
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,6 @@ import pytest
 from runner import read_log
 from runner.cli import main as runner_main
 from runner.sweep import (
-    Distribution,
     SweepError,
     SweepSpec,
     parse_vary,
@@ -350,7 +349,7 @@ def test_rerun_command_reproduces_the_sample_exactly(tmp_path, capsys):
     capsys.readouterr()
 
 
-def test_noise_of_a_single_sample_reruns_exactly_when_the_step_does_not_compile(tmp_path, capsys):
+def test_noise_of_a_single_sample_reruns_exactly_with_a_block_without_compiled_form(tmp_path, capsys):
     (tmp_path / "passblock.py").write_text(PASS_BLOCK)
     path = loop(tmp_path, disturbance={"type": "Noise", "params": {"std": 5.0}})
     doc = json.loads(path.read_text())
@@ -361,9 +360,9 @@ def test_noise_of_a_single_sample_reruns_exactly_when_the_step_does_not_compile(
     spec = SweepSpec(str(path), samples=2, seed=4, t_final=1.0, vary=(parse_vary("kp=uniform(100,200)"),),
                      allow_user_blocks=True)
     result = run_sweep(spec, trace=[1])
-    assert result.rows[1]["engine"] == "interpreted"
+    assert result.rows[1]["engine"] == "compiled"
     argv = rerun_command(result, 1)
-    assert argv[-3:] == ["--engine", "interpreted", "--allow-user-blocks"]
+    assert argv[-3:] == ["--engine", "compiled", "--allow-user-blocks"]
     out = tmp_path / "rerun.mcap"
     assert runner_main([*argv[1:], "-o", str(out), "--quiet"]) == 0
     log = read_log(out)

@@ -1,9 +1,11 @@
-"""runner.tf.TransferFunction against python-control: arithmetic, helpers, serialization, imports."""
+"""runner.tf.TransferFunction and the parameter helpers computed without python-control,
+against python-control: arithmetic, helpers, ctrb/obsv, serialization, imports."""
 
 from __future__ import annotations
 
 import json
 import operator
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -13,7 +15,7 @@ import numpy as np
 import pytest
 
 from runner.engine import _jsonable
-from runner.expr import evaluate_parameter, resolve_parameters
+from runner.expr import PARAMETER_NAMESPACE, evaluate_parameter, resolve_parameters
 from runner.tf import TransferFunction
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -109,7 +111,6 @@ def test_helpers_give_python_controls_coefficients(text, expected):
 def test_num_den_of_the_flagship_controllers_and_their_metadata():
     doc = json.loads(FLAGSHIP.read_text())
     got = resolve_parameters(doc["parameters"])
-    ns = {k: v for k, v in got.items() if not isinstance(v, TransferFunction)}
     expected = {
         "Cin": 30 * control.tf([10], [1.0, 10]),
         "Cout": 0.5 * control.tf([1, 0.4], [1, 0]) * control.tf([3], [1.0, 3]),
@@ -120,7 +121,6 @@ def test_num_den_of_the_flagship_controllers_and_their_metadata():
         np.testing.assert_allclose(evaluate_parameter(f"num({name})", got), H.num_array[0, 0], rtol=1e-12)
         np.testing.assert_allclose(evaluate_parameter(f"den({name})", got), H.den_array[0, 0], rtol=1e-12)
         assert _jsonable(got[name]) == _jsonable(H)
-    assert all(not isinstance(v, TransferFunction) for v in ns.values())
 
 
 def test_mixing_with_python_control_systems_is_python_controls_result():
@@ -167,8 +167,30 @@ def test_to_control_and_back():
      "the numerator must be a real coefficient vector, got complex128 of shape (1,)"),
 ])
 def test_errors(make, error, message):
-    with pytest.raises(error, match="^" + __import__("re").escape(message) + "$"):
+    with pytest.raises(error, match="^" + re.escape(message) + "$"):
         make()
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_ctrb_obsv_equal_python_controls(seed):
+    rng = np.random.default_rng(seed)
+    n, m = int(rng.integers(1, 5)), int(rng.integers(1, 3))
+    A, B, C = rng.normal(size=(n, n)), rng.normal(size=(n, m)), rng.normal(size=(m, n))
+    values = {"A": A, "B": B, "C": C, "b": B[:, 0], "c": C[0]}
+    for text, expected in (("ctrb(A, B)", control.ctrb(A, B)), ("obsv(A, C)", control.obsv(A, C)),
+                           ("ctrb(A, b)", control.ctrb(A, B[:, 0])), ("obsv(A, c)", control.obsv(A, C[0]))):
+        got = evaluate_parameter(text, values)
+        assert got.shape == expected.shape
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-12)
+
+
+@pytest.mark.parametrize("fn", ["ctrb", "obsv"])
+def test_ctrb_obsv_dimension_errors_are_python_controls(fn):
+    A, X = np.ones((2, 3)), np.ones((2, 1))
+    with pytest.raises(ValueError) as expected:
+        getattr(control, fn)(A, X)
+    with pytest.raises(type(expected.value), match="^" + re.escape(str(expected.value)) + "$"):
+        PARAMETER_NAMESPACE[fn](A, X)
 
 
 def test_flagship_parameters_do_not_import_control_or_scipy_signal():

@@ -124,7 +124,12 @@ def test_sigint_leaves_finalized_log(tmp_path):
     out = tmp_path / "int.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(path), "-o", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    time.sleep(2.5)
+    part = out.with_name(out.name + ".part")
+    deadline = time.monotonic() + 60
+    while not part.exists() and time.monotonic() < deadline:  # started stepping (the log is open)
+        time.sleep(0.05)
+    assert part.exists(), "the run never opened its log"
+    time.sleep(1.0)
     proc.send_signal(signal.SIGINT)
     _, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 130, stderr

@@ -11,6 +11,7 @@ import socket
 import subprocess
 import sys
 import time
+from importlib.util import find_spec
 from pathlib import Path
 
 import numpy as np
@@ -21,6 +22,8 @@ from runner.sweep import SweepSpec, parse_vary, run_sweep
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
+needs_dask = pytest.mark.skipif(find_spec("distributed") is None,
+                                reason="needs dask[distributed] (the sweep extra)")
 SMALL = ["--samples", "24", "--seed", "5", "--alpha", "0.2", "--t-final", "10", "--batch-size", "8",
          "--vary", "tr_th=list(0.9,1.1)", "--band-points", "200"]
 
@@ -84,7 +87,8 @@ def test_parquet_table(tmp_path):
 
 
 @pytest.mark.parametrize("args, message", [
-    (["--samples", "5", "--vary", "Js=uniform(4)"], "error: --vary Js=uniform(4): uniform takes 2 numbers (a, b), got 1"),
+    (["--samples", "5", "--vary", "Js=uniform(4)"],
+     "error: --vary Js=uniform(4): uniform takes 2 numbers (a, b), got 1"),
     (["--samples", "5", "--vary", "Jss=uniform(4,6)"],
      "error: --vary Jss: the diagram has no parameter 'Jss' (did you mean 'Js'"),
     (["--samples", "0"], "error: --samples must be at least 1, got 0"),
@@ -103,6 +107,7 @@ def free_port() -> int:
         return s.getsockname()[1]
 
 
+@needs_dask
 def test_unreachable_scheduler_is_one_line_and_exit_2(tmp_path):
     start = time.monotonic()
     proc = cli("sweep", FLAGSHIP, "-o", tmp_path / "o", "--samples", "2", "--t-final", "1",
@@ -154,6 +159,7 @@ def scheduler_with_workers(tmp_path, n: int) -> tuple[str, list[subprocess.Popen
 
 
 @pytest.mark.slow
+@needs_dask
 def test_in_process_local_workers_and_a_scheduler_give_identical_results(tmp_path):
     outs = {mode: tmp_path / mode for mode in ("inproc", "workers", "scheduler")}
     proc = cli("sweep", FLAGSHIP, "-o", outs["inproc"], *SMALL)
@@ -176,6 +182,7 @@ def test_in_process_local_workers_and_a_scheduler_give_identical_results(tmp_pat
 
 
 @pytest.mark.slow
+@needs_dask
 def test_fmu_sweep_is_identical_on_local_workers(tmp_path):
     from runner.fmu_build import build_fmus
 
