@@ -34,7 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from blocks.base import Block, NotCompiled
+from blocks.base import Block, NotCompiled, StepError
 from runner.engine import Plan
 
 CHUNK_STEPS = 2000
@@ -48,6 +48,24 @@ class NonFinite(Exception):
         self.k = k
 
 
+class BlockFailed(Exception):
+    """Raised by the generated code when a block's code fails at step ``k``.
+
+    ``index`` is the block's position in the plan's order, ``error`` what it raised.
+    """
+
+    def __init__(self, index: int, k: int, error: BaseException):
+        super().__init__(index, k, error)
+        self.index = index
+        self.k = k
+        self.error = error
+
+
+#: What a block's code may raise that ends the run as a simulation failure
+#: (as the interpreted engine treats it); anything else is a bug and propagates.
+CAUGHT = (StepError, ArithmeticError, ValueError, np.linalg.LinAlgError)
+
+
 @dataclass
 class CompiledStep:
     """A generated step function over the plan's signals; run with :meth:`run`."""
@@ -57,6 +75,8 @@ class CompiledStep:
     function: Callable
     state: list[float]
     fallback: list[str] = field(default_factory=list)
+    #: Block ids in plan order (BlockFailed.index indexes this).
+    blocks: list[str] = field(default_factory=list)
 
     def run(self, k0: int, k1: int, rows: list | None) -> None:
         """Steps ``k0 <= k < k1`` (``k1 <= n_steps + 1``); append each step's signal row to ``rows``.
@@ -162,7 +182,7 @@ class _Generator:
         self.state_names: list[str] = []
         self.state_values: list[float] = []
         self.globals: dict[str, Any] = {"_nan": math.nan, "_inf": math.inf, "_NonFinite": NonFinite,
-                                        "_array": np.array}
+                                        "_array": np.array, "_Failed": BlockFailed, "_Catch": CAUGHT}
         self._count = 0
 
     def tag(self) -> str:
@@ -225,7 +245,9 @@ def compile_step(plan: Plan) -> CompiledStep:
     out_code: list[str] = []
     upd_code: list[str] = []
     fallback = []
-    for blk, m, _, _ in plan.outputs:
+    names = []
+    for index, (blk, m, _, _) in enumerate(plan.outputs):
+        names.append(blk.name)
         u = [signal[d.wiring[(blk.name, p.name)]] for p in blk.input_ports]
         y = [signal[(blk.name, p.name)] for p in blk.output_ports]
         e = Emitter(gen, blk, u, y)
@@ -244,15 +266,17 @@ def compile_step(plan: Plan) -> CompiledStep:
                 e = Emitter(gen, blk, u, y)
                 _fallback(e, blk)
                 fallback.append(blk.name)
-        guard = "" if m == 1 else f"if k % {m} == 0:"
         for code, lines in ((out_code, e.output_lines), (upd_code, e.update_lines)):
             if not lines:
                 continue
-            if guard:
-                code.append(guard)
-                code.extend("    " + line for line in lines)
+            # try costs nothing until it catches (Python >= 3.11): a failure names its block.
+            block = ["try:", *("    " + line for line in lines),
+                     "except _Catch as _e:", f"    raise _Failed({index}, k, _e) from _e"]
+            if m == 1:
+                code.extend(block)
             else:
-                code.extend(lines)
+                code.append(f"if k % {m} == 0:")
+                code.extend("    " + line for line in block)
     signals = [f"s{i}" for i in range(width)]
     persistent = signals + gen.state_names
     values = [float(v) for v in plan.S[0]] + gen.state_values
@@ -283,4 +307,4 @@ def compile_step(plan: Plan) -> CompiledStep:
     namespace = dict(gen.globals)
     # The source is generated here from the blocks' emitted lines only (see the module doc).
     exec(compile(source, f"<compiled step of {d.name}>", "exec"), namespace)
-    return CompiledStep(plan, source, namespace["_chunk"], values, fallback)
+    return CompiledStep(plan, source, namespace["_chunk"], values, fallback, names)

@@ -182,7 +182,7 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     when a non-finite signal or Ctrl-C stops the run inside a chunk. A sink
     with a ``rows(k0, R)`` method gets each chunk's rows at once.
     """
-    from runner.compile import CHUNK_STEPS, NonFinite
+    from runner.compile import CHUNK_STEPS, BlockFailed, NonFinite
 
     n = plan.n_steps + 1
     Ts = plan.Ts
@@ -214,6 +214,13 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
             raise SimulationError(
                 f"non-finite value in '{bad[0]}.{bad[1]}' ({plan.diagram.types[bad[0]]}) at "
                 f"t = {t:.6g} s (step {exc.k})", block=bad[0], port=bad[1], t=t, step=exc.k) from None
+        except BlockFailed as exc:
+            feed(k)
+            name = step.blocks[exc.index]
+            t = exc.k * Ts
+            what = str(exc.error) if isinstance(exc.error, StepError) else f"{type(exc.error).__name__}: {exc.error}"
+            raise SimulationError(f"block '{name}' ({plan.diagram.types[name]}) failed at t = {t:.6g} s "
+                                  f"(step {exc.k}): {what}", block=name, t=t, step=exc.k) from exc.error
         except BaseException:
             feed(k)
             raise

@@ -44,10 +44,30 @@ step appended before the stop.
 
 Rows are buffered in a preallocated ``(chunk_steps, row_width)`` array and formatted a
 chunk at a time: one ``%``-format per step yields every channel's message of that step.
-Chunks are lz4-compressed. Measured (CPU time, 10 blocks, 2.8 values per message,
-smooth full-precision signals): uncompressed 201k messages/s and 22.8 MB, lz4 196k
-and 14.8 MB, zstd 184k and 10.0 MB. lz4 costs little speed for a third off the size;
-the mcap writer's own per-message work (about 3.5 us) is the bulk of the time.
+Chunks are lz4-compressed (measured, 10 blocks of 2.8 values: uncompressed 22.8 MB,
+lz4 14.8 MB, zstd 10.0 MB for about the same speed).
+
+Formatting and writing cost several times the simulation's own step (the flagship's 14
+messages of 19 values: about 10 us of ``repr`` and 6 us of records per step, against
+3-9 us for its compiled step), so by default a run that fills its first buffer hands
+every full buffer to a writer process (``McapLog(background=...)``):
+:meth:`McapLog.append` then only copies the row, and the writer formats and writes on
+the other core. The writer ignores SIGINT (a terminal's Ctrl-C reaches the whole process
+group, and the writer is started with SIGINT blocked until it ignores it); the
+simulation's process turns the Ctrl-C into ``close("interrupted")``, and the writer
+finishes the file. A writer that dies or does not answer for ``_WRITER_TIMEOUT`` seconds
+makes :meth:`McapLog.append` or :meth:`McapLog.close` raise :class:`LogWriterError`
+(naming the process, its exit code and the ``.part`` left behind); every wait for its
+answers is bounded and the process is always reaped.
+
+The writer process writes message records through :class:`_MessageAppender` (one
+``struct.pack`` per record into the mcap Writer's chunk, 0.5 us per message against
+3.5 us for ``Writer.add_message``); the synchronous mode, used for runs shorter than one
+buffer, calls ``Writer.add_message`` itself, and the tests check that both write the
+same bytes. Measured on 2 shared cores (bench/log_throughput.py, 20001 steps; wall-clock
+block-messages per second, construction to close): flagship channels 660k with the
+writer process, 164k synchronous; 10 channels of width 1, 2, 6: 750k, 476k, 236k
+(synchronous 236k, 211k, 142k). The simulation's process pays 1-3 us per step.
 """
 
 from __future__ import annotations
@@ -409,8 +429,10 @@ class _McapFile:
 
 _WRITER_TIMEOUT = 60.0
 """Seconds the simulation waits for the writer process to answer before giving up on it."""
-_MAX_PENDING_BYTES = 32 * 2 ** 20
-"""Rows held for the writer process beyond which :meth:`McapLog.append` waits for it."""
+_MAX_PENDING_BYTES = 8 * 2 ** 20
+"""Rows held for the writer process beyond which :meth:`McapLog.append` waits for it: enough
+to ride out a spawned writer's start, small enough that close() (after a Ctrl-C, say)
+drains it in about a second."""
 _POLL_STEPS = 64
 """Steps between looks at the writer process's answers while chunks wait for it."""
 _BACKGROUND_MIN_CHUNK = 500

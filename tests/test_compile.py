@@ -118,3 +118,26 @@ def test_compiled_engine_refuses_a_batch(tmp_path):
     with pytest.raises(ValueError, match=r"the compiled step runs one sample \(batch 1\)"):
         simulate(load(path), batch=2, engine="compiled")
     assert simulate(load(path), batch=2).engine == "interpreted"
+
+
+def test_a_failing_block_is_named_like_the_interpreted_engine(tmp_path):
+    (tmp_path / "boom_blocks.py").write_text(
+        "from blocks.base import FunctionBlock, StepError\n"
+        "class Boom(FunctionBlock):\n"
+        "    def setup(self):\n"
+        "        self.declare_input('in')\n"
+        "        self.declare_output('out')\n"
+        "    def output(self, t, u):\n"
+        "        if t >= 0.5:\n"
+        "            raise StepError('solver gave up')\n"
+        "        return (u[0],)\n")
+    path = write(tmp_path, {
+        "blocks": {"t": {"type": "Ramp"}, "b": {"type": "boom_blocks:Boom"}},
+        "connections": [["t.out", "b.in"]],
+    })
+    compiled = simulate(load(path, allow_user_blocks=True), record=[("b", "out")], engine="compiled")
+    interpreted = simulate(load(path, allow_user_blocks=True), record=[("b", "out")], engine="interpreted")
+    assert compiled.status == interpreted.status == "error"
+    assert str(compiled.error) == "block 'b' (boom_blocks:Boom) failed at t = 0.5 s (step 5): solver gave up"
+    assert str(interpreted.error) == str(compiled.error)
+    assert compiled.steps == interpreted.steps == 5

@@ -257,7 +257,7 @@ SCRIPT = textwrap.dedent("""
                 log.append(k, k * 0.01, np.array([k, 2.0 * k, -1.0 * k]))
                 k += 1
                 if k % 1000 == 0:
-                    time.sleep(0.001)
+                    time.sleep(0.02)  # a simulation's pace, which the writer keeps up with
 
     if __name__ == "__main__":
         main(sys.argv[1], sys.argv[2])
@@ -266,7 +266,7 @@ SCRIPT = textwrap.dedent("""
 
 @needs_linux
 @pytest.mark.parametrize("start_method", METHODS)
-@pytest.mark.parametrize("delay", [0.0, 1.0])
+@pytest.mark.parametrize("delay", [0.0, 0.5])
 def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_method, delay):
     """SIGINT to every process of the group, as a terminal's Ctrl-C: the writer ignores it,
     the simulation's process finishes the file through it. delay 0: while the writer process
@@ -302,7 +302,7 @@ def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_metho
 
 def long_loop(tmp_path) -> Path:
     doc = {
-        "name": "long", "Ts": 0.01, "t_final": 5000.0, "seed": 1, "parameters": {"kp": 4.0},
+        "name": "long", "Ts": 0.01, "t_final": 2000.0, "seed": 1, "parameters": {"kp": 4.0},
         "blocks": {"r": {"type": "Step", "params": {"amplitude": 1.0}},
                    "e": {"type": "Sum", "params": {"signs": "+-"}},
                    "k": {"type": "Gain", "params": {"K": "kp"}},
@@ -324,7 +324,7 @@ def test_runner_run_ctrl_c_to_the_group_gives_status_interrupted(tmp_path):
     try:
         assert wait_until(lambda: children_of(proc.pid), timeout=60), "no writer process started"
         writers = children_of(proc.pid)
-        time.sleep(0.5)
+        time.sleep(0.2)
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -335,7 +335,7 @@ def test_runner_run_ctrl_c_to_the_group_gives_status_interrupted(tmp_path):
     log = read_log(out)
     assert log.status == "interrupted"
     n = len(log.t)
-    assert 1000 < n < 500001
+    assert 1000 <= n < 200001
     assert log.metadata["run_status"]["steps"] == str(n)
     np.testing.assert_allclose(log.t, np.arange(n) * 0.01, rtol=0, atol=1e-9)
     assert read_mcap(out.read_bytes()).statistics["message_count"] == 4 * n

@@ -92,7 +92,7 @@ def design_models(study: str, p: dict) -> dict:
         k_dc = ct.dcgain(ct.feedback(P_in * p["kp_th"], 1 + p["kd_th"] / p["kp_th"] * s))
         P_out = g * k_dc / s**2
         return _named([("theta", P_in, p["kp_th"], p["kd_th"], 0.0, 2.2 / p["tr_th"], p["zeta_th"]),
-                       ("z", P_out, p["kp_z"], p["kd_z"], p["ki_z"], 2.2 / (10 * p["tr_th"]), p["zeta_z"])])
+                       ("z", P_out, p["kp_z"], p["kd_z"], p["ki_z"], 2.2 / p["tr_z"], p["zeta_z"])])
     if study == "satellite":
         Js, Jp, k, b = p["Js"], p["Jp"], p["k"], p["b"]
         P_in = 1 / ((Js + Jp) * s**2)
@@ -171,7 +171,7 @@ def test_pendulum_gains_use_the_stated_rod_length():
     """The book's printed kP_theta = -17.09, kD_theta = -1.5554 are for l = 0.5 m; l is 1 m."""
     p = params("pendulum")
     assert p["l"] == 1.0
-    assert p["kp_th"] == pytest.approx(-(p["m1"] + p["m2"]) * p["g"] - p["m2"] * p["l"] * 4.4**2 / 2)
+    assert p["kp_th"] == pytest.approx(-(p["m1"] + p["m2"]) * p["g"] - p["m2"] * p["l"] * (2.2 / p["tr_th"]) ** 2 / 2)
     assert p["kp_th"] != pytest.approx(-17.09, abs=0.01)
 
 
@@ -384,8 +384,6 @@ def measured(logs, key):
 
 
 ROUGH_TR = {
-    "pendulum": "the outer loop designed on the inner loop's DC gain is faster on the full plant "
-                "(rise ~3.8 s for tr_z = 5 s; the linearized 4-state loop gives the same)",
     "satellite": "on the full 4-state plant the outer loop is much slower than the cascade design "
                  "model (rise ~19 s for tr_phi = 11 s): kD_phi is large enough that the inner loop's "
                  "lag matters; the linearized 4-state loop gives the same",
@@ -427,7 +425,8 @@ def test_run_matches_the_linearized_closed_loop(logs, key):
 EFFORTS = {
     "arm": ("pid.u", -1.0, 1.0, None),
     # HW B.8(e): the 10 deg start saturates |F| <= 5 N for the first samples only
-    "pendulum": ("pid_th.u", -5.0, 5.0, 0.1),
+    # (about 0.15 s with the stiff tr_theta = 0.25 s inner loop, under alpha = 0.2 too)
+    "pendulum": ("pid_th.u", -5.0, 5.0, 0.2),
     "satellite": ("pid_th.u", -5.0, 5.0, None),
     "mass": ("pid.u", -2.0, 2.0, None),
     "ballbeam": ("pid_th.u", -15.0, 15.0, None),
@@ -476,3 +475,47 @@ def test_ballbeam_ships_without_uncertainty():
     assert params("ballbeam")["alpha"] == 0.0
     for study in ("arm", "pendulum", "satellite", "mass", "vtol"):
         assert params(study)["alpha"] == 0.2
+
+
+# -- robustness ---------------------------------------------------------------------------
+
+ROBUST_BATCH = 20
+# tracking tolerance: at the end of every settled step |y - r| < 2 % of the step size
+ROBUST_TOLERANCE = 0.02
+ROBUST_XFAIL = {
+    "arm": "one of the 20 draws (batch row 8) is still 0.34 rad short of the 50 deg step at its end "
+           "(the other 19 within 0.02 rad); arm_pid.json was not in this change",
+    "ballbeam": "infeasible with |F| <= 15 N for the seed-0 draws: holding z = 0.4 m needs "
+                "F = m1 g z/l + m2 g/2, 15.06 N for one draw (m1 0.385, m2 2.320, l 0.409) and "
+                "14.8-14.9 N for two more; the shipped design (alpha = 0) diverges for every draw",
+}
+ROBUST_SLOW = SLOW | {"pendulum"}
+
+
+@pytest.mark.parametrize("study", [
+    pytest.param(s, marks=([pytest.mark.slow] if s in ROBUST_SLOW else [])
+                 + ([pytest.mark.xfail(strict=True, reason=ROBUST_XFAIL[s])] if s in ROBUST_XFAIL else []))
+    for s in STUDIES])
+def test_twenty_uncertain_draws_stay_stable_and_track(study):
+    """20 independent alpha = 0.2 draws (batch rows) in one run: finite, effort within its limit, every step settles."""
+    from runner.diagram import load
+    from runner.engine import simulate
+
+    diagram = load(DIAGRAMS / f"{study}_pid.json", overrides={"alpha": 0.2})
+    effort, lower, upper, until = EFFORTS[study]
+    ports = sorted({tuple(n.split(".")) for pair in FINAL[study] for n in pair} | {tuple(effort.split("."))})
+    result = simulate(diagram, record=ports, batch=ROBUST_BATCH)
+    assert result.status == "ok", result.error
+    t = result.t
+    u = result.signals[tuple(effort.split("."))].reshape(len(t), ROBUST_BATCH, -1)
+    late = t > (until if until is not None else -1.0)
+    assert np.all((u[late] >= lower) & (u[late] <= upper))
+    for ref_name, y_name in FINAL[study]:
+        ref = result.signals[tuple(ref_name.split("."))][:, 0, 0]
+        y = result.signals[tuple(y_name.split("."))][:, :, 0]
+        assert np.all(np.isfinite(y))
+        for sl, start, target in steps(t, ref, y[:, 0]):
+            start = float(ref[sl][0] if sl.start == 0 else ref[sl.start - 1])
+            if start == target or t[sl][-1] - t[sl][0] < 1.0:
+                continue
+            assert np.all(np.abs(target - y[sl][-1]) < ROBUST_TOLERANCE * abs(target - start))
