@@ -26,21 +26,23 @@ def _ports(cls) -> str:
     return f"inputs: {ins}; outputs: {outs} (with default parameters; * = width of the input)"
 
 
-def describe_block(cls) -> str:
+def describe_block(cls, markdown: bool = False) -> str:
     doc = inspect.cleandoc(cls.__doc__ or "").strip()
-    lines = [f"## {cls.type_name()}  ({cls.kind})", "", doc, "", _ports(cls), "", "Parameters:"]
+    if markdown:
+        doc = f"```text\n{doc}\n```"
+    lines = [f"## {cls.type_name()}  ({cls.kind})", "", doc, "", _ports(cls), "", "Parameters:", ""]
     params = cls.all_parameters()
     if not params:
-        lines.append("  (none)")
+        lines.append("- (none)")
     for name, spec in params.items():
         default = "required" if spec.required else f"default {spec.default!r}"
         unit = f" [{spec.unit}]" if spec.unit else ""
         choices = f" one of {', '.join(map(repr, spec.choices))}" if spec.choices else ""
-        lines.append(f"  {name}{unit}: {spec.kind}, {default}{choices}. {spec.description}")
+        lines.append(f"- {name}{unit}: {spec.kind}, {default}{choices}. {spec.description}")
     return "\n".join(lines)
 
 
-def describe_blocks(names: list[str] | None = None) -> str:
+def describe_blocks(names: list[str] | None = None, markdown: bool = False) -> str:
     types = library()
     chosen = []
     for name in names or sorted(types):
@@ -48,4 +50,15 @@ def describe_blocks(names: list[str] | None = None) -> str:
             chosen.append(resolve(name))
         except UnknownBlockType as exc:
             raise ValueError(str(exc)) from None
-    return "\n\n".join(describe_block(cls) for cls in chosen)
+    return "\n\n".join(describe_block(cls, markdown) for cls in chosen)
+
+
+def reference_page() -> str:
+    """The text of docs/blocks.md."""
+    return ("# Block library\n\nGenerated from the block classes by `python -m runner.blockdoc > docs/blocks.md`"
+            " (`runner blocks` prints the same); `tests/test_blockdoc.py` checks it is current.\n\n"
+            + describe_blocks(markdown=True) + "\n")
+
+
+if __name__ == "__main__":
+    print(reference_page(), end="")
