@@ -45,6 +45,7 @@ from runner.engine import simulate
 from runner.expr import resolve_parameters
 from tests.blockharness import prepare
 from tests.blockharness import simulate as drive
+from tests.catalog_support import all_ports, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -187,20 +188,6 @@ def linear_step():
     return rise_and_overshoot(t, y, 0.0, float(y[-1]))
 
 
-def to_control(G):
-    return G.to_control() if hasattr(G, "to_control") else G
-
-
-def same_tf(G, H, rtol=1e-9):
-    """Transfer functions equal up to a common scale of numerator and denominator."""
-    G, H = to_control(G), to_control(H)
-    gn, gd = np.trim_zeros(np.ravel(G.num[0][0]), "f"), np.trim_zeros(np.ravel(G.den[0][0]), "f")
-    hn, hd = np.trim_zeros(np.ravel(H.num[0][0]), "f"), np.trim_zeros(np.ravel(H.den[0][0]), "f")
-    scale = hd[0] / gd[0]
-    np.testing.assert_allclose(gd * scale, hd, rtol=rtol, atol=1e-12 * np.abs(hd).max())
-    np.testing.assert_allclose(gn * scale, hn, rtol=rtol, atol=1e-12 * np.abs(hn).max())
-
-
 def uncertain_draws() -> np.ndarray:
     """(m1, m2, l) per row by the documented rule: SeedSequence([seed, crc32(block id)]), one uniform draw
     per constant, p (1 + alpha (2 U - 1))."""
@@ -209,10 +196,6 @@ def uncertain_draws() -> np.ndarray:
 
 
 # -- runs, on first use ----------------------------------------------------------------------------
-
-
-def all_ports(diagram) -> list[tuple[str, str]]:
-    return [(b, p.name) for b, blk in diagram.blocks.items() for p in blk.output_ports]
 
 
 @pytest.fixture(scope="module")
@@ -235,11 +218,6 @@ def runs():
 
 def robust(runs, design):
     return runs(design, BATCH, alpha=ALPHA)
-
-
-def sig(run, port: str, row: int = 0, col: int = 0) -> np.ndarray:
-    block, name = port.split(".")
-    return run.signals[(block, name)][:, row, col]
 
 
 def at(run, t: float) -> int:

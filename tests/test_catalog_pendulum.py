@@ -36,6 +36,7 @@ import pytest
 from runner.diagram import load
 from runner.engine import simulate
 from runner.expr import resolve_parameters
+from tests.catalog_support import all_ports, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -167,25 +168,7 @@ def rise_and_overshoot(t, y, y0, y1):
     return t[np.argmax(z >= 0.9)] - t[np.argmax(z >= 0.1)], 100 * max(z.max() - 1, 0.0)
 
 
-def to_control(G):
-    return G.to_control() if hasattr(G, "to_control") else G
-
-
-def same_tf(G, H, rtol=1e-9):
-    """Transfer functions equal up to a common scale of numerator and denominator."""
-    G, H = to_control(G), to_control(H)
-    gn, gd = np.trim_zeros(np.ravel(G.num[0][0]), "f"), np.trim_zeros(np.ravel(G.den[0][0]), "f")
-    hn, hd = np.trim_zeros(np.ravel(H.num[0][0]), "f"), np.trim_zeros(np.ravel(H.den[0][0]), "f")
-    scale = hd[0] / gd[0]
-    np.testing.assert_allclose(gd * scale, hd, rtol=rtol, atol=1e-12 * np.abs(hd).max())
-    np.testing.assert_allclose(gn * scale, hn, rtol=rtol, atol=1e-12 * np.abs(hn).max())
-
-
 # -- runs, on first use ----------------------------------------------------------------------------
-
-
-def all_ports(diagram) -> list[tuple[str, str]]:
-    return [(b, p.name) for b, blk in diagram.blocks.items() for p in blk.output_ports]
 
 
 @pytest.fixture(scope="module")
@@ -208,11 +191,6 @@ def runs():
 
 def robust(runs, design):
     return runs(design, BATCH, alpha=ALPHA)
-
-
-def sig(run, port: str, row: int = 0, col: int = 0) -> np.ndarray:
-    block, name = port.split(".")
-    return run.signals[(block, name)][:, row, col]
 
 
 def at(run, t: float) -> int:
