@@ -282,8 +282,8 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
     """
     record = list(dict.fromkeys(record or []))
     plan = compile_plan(diagram, batch)
+    step = None
     try:
-        step = choose_step(plan, engine)
         n = plan.n_steps + 1
         rec_cols = plan.columns(record)
         rec = np.full((n, batch, len(rec_cols)), np.nan)
@@ -312,6 +312,9 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
 
         status, error = "ok", None
         try:
+            # After the log is open: compiling tabulates the sources, which
+            # takes a while for long runs, and a Ctrl-C then still finds a log.
+            step = choose_step(plan, engine)
             active = sink if (record or log is not None) else None
             if step is None:
                 step_loop(plan, active, progress, progress_every)
