@@ -8,9 +8,10 @@ body is the blocks' own code in schedule order:
 
 - a block that implements ``emit(g)`` writes its output and update lines
   through the :class:`Emitter` ``g`` (see that class for the vocabulary);
-- a source block (no inputs) is tabulated: its own ``output`` is called for
-  every step before the run, in step order (noise draws included), so the
-  compiled run sees exactly the engine's values;
+- a source block (no inputs) is tabulated: its own ``output`` is called at
+  each of its sample hits, chunk by chunk just before the chunk runs, in step
+  order (noise draws included), so the compiled run sees exactly the
+  engine's values;
 - any other block runs through its ordinary ``output``/``update`` methods on
   ``(1, width)`` arrays built from the floats (correct, but without the
   speed-up); :func:`compile_step` reports these blocks.
@@ -77,12 +78,19 @@ class CompiledStep:
     fallback: list[str] = field(default_factory=list)
     #: Block ids in plan order (BlockFailed.index indexes this).
     blocks: list[str] = field(default_factory=list)
+    #: (source block, rate factor, its table for the current chunk, indexed by k - k0).
+    sources: list[tuple[Block, int, list]] = field(default_factory=list)
 
     def run(self, k0: int, k1: int, rows: list | None) -> None:
         """Steps ``k0 <= k < k1`` (``k1 <= n_steps + 1``); append each step's signal row to ``rows``.
 
+        Chunks must run in step order: the sources are tabulated chunk by
+        chunk, calling their own ``output`` at each of their sample hits.
         Raises :class:`NonFinite` after appending the offending row.
         """
+        Ts = self.plan.Ts
+        for blk, m, table in self.sources:
+            table[:] = [_source_row(blk, k * Ts) if k % m == 0 else None for k in range(k0, k1)]
         self.function(k0, k1, self.state, rows)
 
 
@@ -205,16 +213,12 @@ class _Generator:
         return name
 
 
-def _tabulate(blk: Block, Ts_run: float, n: int, m: int) -> list[tuple[float, ...]]:
-    """A source's outputs at its sample hits k = 0, m, 2m, ... <= n, flattened per hit."""
-    table = []
-    for k in range(0, n + 1, m):
-        ys = blk.output(k * Ts_run, [])
-        row = []
-        for port, y in zip(blk.output_ports, ys):
-            row.extend(np.broadcast_to(np.asarray(y, dtype=float), (1, blk.out_width[port.name]))[0].tolist())
-        table.append(tuple(row))
-    return table
+def _source_row(blk: Block, t: float) -> tuple[float, ...]:
+    """A source's outputs at ``t``, flattened."""
+    row = []
+    for port, y in zip(blk.output_ports, blk.output(t, [])):
+        row.extend(np.broadcast_to(np.asarray(y, dtype=float), (1, blk.out_width[port.name]))[0].tolist())
+    return tuple(row)
 
 
 def _fallback(e: Emitter, blk: Block) -> None:
@@ -246,15 +250,17 @@ def compile_step(plan: Plan) -> CompiledStep:
     upd_code: list[str] = []
     fallback = []
     names = []
+    sources: list[tuple[Block, int, list]] = []
     for index, (blk, m, _, _) in enumerate(plan.outputs):
         names.append(blk.name)
         u = [signal[d.wiring[(blk.name, p.name)]] for p in blk.input_ports]
         y = [signal[(blk.name, p.name)] for p in blk.output_ports]
         e = Emitter(gen, blk, u, y)
         if not blk.input_ports and not blk.has_update:
-            table = e.bind(_tabulate(blk, d.Ts, d.n_steps, m))
+            table: list = []
+            sources.append((blk, m, table))
             row = e.temp()
-            e.output(f"{row} = {table}[k // {m}]" if m > 1 else f"{row} = {table}[k]")
+            e.output(f"{row} = {e.bind(table)}[k - k0]")
             flat = [name for comps in y for name in comps]
             e.output(", ".join(flat) + f"{',' if len(flat) == 1 else ''} = {row}")
         else:
@@ -307,4 +313,4 @@ def compile_step(plan: Plan) -> CompiledStep:
     namespace = dict(gen.globals)
     # The source is generated here from the blocks' emitted lines only (see the module doc).
     exec(compile(source, f"<compiled step of {d.name}>", "exec"), namespace)
-    return CompiledStep(plan, source, namespace["_chunk"], values, fallback, names)
+    return CompiledStep(plan, source, namespace["_chunk"], values, fallback, names, sources)
