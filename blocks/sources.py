@@ -82,6 +82,10 @@ class Constant(SourceBlock):
     def output(self, t, u):
         return (self._y,)
 
+    def emit(self, g) -> None:
+        for yj, v in zip(g.y[0], self._y[0]):
+            g.output(f"{yj} = {g.const(v)}")
+
 
 class Step(SourceBlock):
     """A step.
@@ -120,6 +124,11 @@ class Step(SourceBlock):
 
     def output(self, t, u):
         return (self._after if at_or_after(t, self.p["t_step"], self.Ts) else self._before,)
+
+    def emit(self, g) -> None:
+        threshold = g.const(self.p["t_step"] - EVENT_TOL * self.Ts)  # at_or_after, evaluated once
+        for yj, after, before in zip(g.y[0], self._after[0], self._before[0]):
+            g.output(f"{yj} = {g.const(after)} if t >= {threshold} else {g.const(before)}")
 
 
 class SquareWave(SourceBlock):
@@ -194,6 +203,14 @@ class SquareWave(SourceBlock):
         # just below a period boundary into the new period (f slightly negative).
         f = s - math.floor(s + self._tol)
         return (self._high if f < self.p["duty"] - self._tol else self._low,)
+
+    def emit(self, g) -> None:
+        s, f = g.temp(), g.temp()
+        g.output(f"{s} = (t - {g.const(self.p['delay'])}) / {g.const(self._period)}")
+        g.output(f"{f} = {s} - {g.bind(math.floor)}({s} + {g.const(self._tol)})")
+        duty = g.const(self.p["duty"] - self._tol)
+        for yj, high, low in zip(g.y[0], self._high[0], self._low[0]):
+            g.output(f"{yj} = {g.const(high)} if {f} < {duty} else {g.const(low)}")
 
 
 class Sine(SourceBlock):

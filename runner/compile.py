@@ -8,7 +8,7 @@ body is the blocks' own code in schedule order:
 
 - a block that implements ``emit(g)`` writes its output and update lines
   through the :class:`Emitter` ``g`` (see that class for the vocabulary);
-- a source block (no inputs) is tabulated: its own ``output`` is called at
+- a source block (no inputs) without ``emit`` is tabulated: its own ``output`` is called at
   each of its sample hits, chunk by chunk just before the chunk runs, in step
   order (noise draws included), so the compiled run sees exactly the
   engine's values;
@@ -256,7 +256,7 @@ def compile_step(plan: Plan) -> CompiledStep:
         u = [signal[d.wiring[(blk.name, p.name)]] for p in blk.input_ports]
         y = [signal[(blk.name, p.name)] for p in blk.output_ports]
         e = Emitter(gen, blk, u, y)
-        if not blk.input_ports and not blk.has_update:
+        if not blk.input_ports and not blk.has_update and not hasattr(blk, "emit"):
             table: list = []
             sources.append((blk, m, table))
             row = e.temp()
