@@ -102,9 +102,10 @@ def design_models(study: str, p: dict) -> dict:
     if study == "mass":
         m, k, b = p["m"], p["k"], p["b"]
         P = (1 / m) / (s**2 + b / m * s + k / m)
-        # HW D.8(b): kP = F_max / e_max so that a 1 m step just saturates
+        # full PID placement with the integrator pole at -wn, wn from HW D.8(b):
+        # kP = m (wn^2 + 2 zeta wn^2) - k = F_max / e_max so that a 1 m step just saturates
         e_max = 1.0
-        wn = np.sqrt((k + p["F_max"] / e_max) / m)
+        wn = np.sqrt((k + p["F_max"] / e_max) / (m * (1 + 2 * p["zeta"])))
         return _named([("z", P, p["kp"], p["kd"], p["ki"], wn, p["zeta"])])
     if study == "ballbeam":
         m1, m2, l, g = p["m1"], p["m2"], p["l"], p["g"]
@@ -139,10 +140,23 @@ def test_loop_table_covers_every_design():
     assert sorted(LOOPS) == sorted((s, name) for s in STUDIES for name in design_models(s, params(s)))
 
 
-@pytest.mark.parametrize("study, loop", LOOPS, ids=LOOP_IDS)
+# loops whose PID places the whole characteristic polynomial (s^2 + 2 zeta wn s + wn^2)(s + p_i)
+# (the book's ch. 10 alternative), with the integrator pole p_i = wn
+FULL_PID = {("mass", "z")}
+PD_LOOPS = [sl for sl in LOOPS if sl not in FULL_PID]
+
+
+@pytest.mark.parametrize("study, loop", PD_LOOPS, ids=[f"{s}-{n}" for s, n in PD_LOOPS])
 def test_pd_gains_place_the_designed_poles(study, loop):
     P, kp, kd, ki, wn, zeta = design_models(study, params(study))[loop]
     np.testing.assert_allclose(closed_loop_poles(P, kp, kd), second_order_poles(wn, zeta), rtol=1e-9, atol=1e-12)
+
+
+@pytest.mark.parametrize("study, loop", sorted(FULL_PID), ids=[f"{s}-{n}" for s, n in sorted(FULL_PID)])
+def test_pid_gains_place_the_designed_poles(study, loop):
+    P, kp, kd, ki, wn, zeta = design_models(study, params(study))[loop]
+    designed = np.sort_complex(np.append(second_order_poles(wn, zeta), -wn))
+    np.testing.assert_allclose(closed_loop_poles(P, kp, kd, ki), designed, rtol=1e-9, atol=1e-12)
 
 
 @pytest.mark.parametrize("study, loop", LOOPS, ids=LOOP_IDS)
@@ -354,7 +368,8 @@ RESPONSES = {
     # segment 0 starts from the 10 deg balance test, not from rest
     "pendulum": ("z", "ref.out", "pendulum.z", [1], 5.0),
     "satellite": ("phi", "ref.out", "satellite.phi", [1], 11.0),
-    "mass": ("z", "ref.out", "mass.z", [1, 2], 2.2),
+    # None: tr = 2.2/wn of the loop's full PID placement (design_models)
+    "mass": ("z", "ref.out", "mass.z", [1, 2], None),
     "ballbeam": ("z", "ref.out", "ballbeam.z", [1, 2], 10.0),
     "vtol-h": ("h", "h_ref.out", "vtol.h", [0], 8.0),
     "vtol-z": ("z", "z_ref.out", "vtol.z", [1, 2, 3], 8.0),
@@ -387,14 +402,15 @@ ROUGH_TR = {
     "satellite": "on the full 4-state plant the outer loop is much slower than the cascade design "
                  "model (rise ~19 s for tr_phi = 11 s): kD_phi is large enough that the inner loop's "
                  "lag matters; the linearized 4-state loop gives the same",
-    "mass": "a type-0 plant: the PD loop's DC gain is kP/(k + kP) = 0.4 and the integrator carries "
-            "the rest of the step (rise ~2.9 s for tr = 2.2 s, as the linear PID loop predicts)",
 }
 
 
 @pytest.mark.parametrize("key", [marks(k, ROUGH_TR.get(k.split("-")[0])) for k in RESPONSES])
 def test_rise_time_within_20_percent_of_the_design(logs, key):
     tr = RESPONSES[key][4]
+    if tr is None:
+        study = key.split("-")[0]
+        tr = 2.2 / design_models(study, params(study))[RESPONSES[key][0]][4]
     for rise, _ in measured(logs, key):
         assert rise == pytest.approx(tr, rel=0.2)
 
