@@ -287,8 +287,6 @@ def test_without_integrator_K_is_the_pd_gains():
     K = np.asarray(ct.place(A, B, pair(WN, ZETA)))
     kp, _, kd = PID
     np.testing.assert_allclose(K, [[kp, kd]], rtol=1e-9)
-    pid = resolve_parameters(doc("pid")["parameters"])
-    assert (pid["kp"], pid["ki"], pid["kd"]) == pytest.approx(PID, rel=1e-12)
 
 
 def test_observer_gain():

@@ -42,10 +42,14 @@ def test_fmu_diagram_is_the_flagship_with_the_fmu_as_plant():
     assert set(native_plant["params"]) == {"Js", "Jp", "k", "b"}
 
 
-def test_set_reaches_the_fmu_start_values():
+def test_set_reaches_the_fmu_start_values(tmp_path):
     from runner.diagram import load
 
-    d = load(WITH_FMU, overrides={"Js": 7.5})
+    build_fmus(tmp_path / "fmus", ["Satellite"], ["2.0"])
+    (tmp_path / "diagrams").mkdir()
+    diagram = tmp_path / "diagrams" / WITH_FMU.name
+    diagram.write_text(WITH_FMU.read_text())
+    d = load(diagram, overrides={"Js": 7.5})
     assert d.blocks["satellite"].p["start_values"] == {"Js": 7.5, "Jp": 1.0, "k": 0.15, "b": 0.05}
 
 
