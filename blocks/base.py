@@ -27,6 +27,7 @@ the loader checks names, presence and kinds before the block is constructed.
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
 
@@ -176,7 +177,7 @@ class _Ports:
     outputs: list[PortSpec] = field(default_factory=list)
 
 
-class Block:
+class Block(ABC):
     """Base of all blocks.
 
     Subclasses set ``parameters`` and ``kind``, and implement :meth:`setup` to
@@ -307,8 +308,9 @@ class Block:
         seed and the block id), for noise and parameter draws.
         """
 
+    @abstractmethod
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
-        raise NotImplementedError(f"{type(self).__name__} does not implement output()")
+        """One array per output port at time ``t`` (see the module docstring)."""
 
     #: Set to True by blocks that implement update().
     has_update: ClassVar[bool] = False
@@ -366,8 +368,9 @@ class ContinuousBlock(Block):
         self.x = rk4(self.derivative, t, self.x, u, self.Ts / n, n)
         self.after_step(t + self.Ts)
 
+    @abstractmethod
     def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
-        raise NotImplementedError(f"{type(self).__name__} does not implement derivative()")
+        """``dx/dt`` of shape ``(batch, n)``."""
 
     def after_step(self, t: float) -> None:
         """Hook called after the state was advanced to time ``t`` (events, logging)."""

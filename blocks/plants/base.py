@@ -12,6 +12,7 @@ declares the ports.
 from __future__ import annotations
 
 import math
+from abc import abstractmethod
 from types import SimpleNamespace
 from typing import ClassVar
 
@@ -69,6 +70,7 @@ class Plant(ContinuousBlock):
 
     values: dict[str, np.ndarray]
 
+    @abstractmethod
     def equations(self, xp, t: float, x: tuple, u: tuple, v: dict) -> tuple:
         """The state derivative as a tuple of components.
 
@@ -76,7 +78,6 @@ class Plant(ContinuousBlock):
         constants by name; all are numpy arrays over the batch (``xp`` =
         :data:`ARRAYS`) or floats (``xp`` = :data:`SCALARS`).
         """
-        raise NotImplementedError(f"{type(self).__name__} does not implement equations()")
 
     def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
         return columns(*self.equations(ARRAYS, t, tuple(x.T), tuple(ui[:, 0] for ui in u), self.values))
