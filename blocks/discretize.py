@@ -72,14 +72,14 @@ class DiscreteSS:
         object.__setattr__(self, "_feedthrough", bool(np.any(self.D != 0)))
 
     def output(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        y = _apply(x, self.C)
+        y = x @ self.C.T
         # Without feedthrough ``u`` may be a signal not computed yet this step.
         if self.feedthrough:
-            y = y + _apply(u, self.D)
+            y = y + u @ self.D.T
         return y
 
     def next_state(self, x: np.ndarray, u: np.ndarray) -> np.ndarray:
-        return _apply(x, self.A) + _apply(u, self.B)
+        return x @ self.A.T + u @ self.B.T
 
     def emit(self, g, x: list[str], u: list[str], y: list[str]) -> None:
         """Compiled-step lines: ``y = C x + D u`` (output), ``x = A x + B u`` (update)."""
@@ -103,19 +103,6 @@ class DiscreteSS:
         """
         x = np.linalg.solve(np.eye(self.n_states) - self.A, self.B)
         return x, self.C @ x + self.D
-
-
-def _apply(v: np.ndarray, M: np.ndarray) -> np.ndarray:
-    """``v @ M.T`` over any leading dimensions, as one 2-D product.
-
-    numpy runs a 3-D ``(batch, channel, n) @ (n, n)`` as one small product per
-    row; flattening the leading dimensions makes it a single BLAS call (about
-    10x faster for a batch of 1000).
-    """
-    shape = v.shape[:-1] + (M.shape[0],)
-    if v.shape[-1] == 0:
-        return np.zeros(shape)
-    return (v.reshape(-1, v.shape[-1]) @ M.T).reshape(shape)
 
 
 def discretize(A, B, C, D, Ts: float, method: str) -> DiscreteSS:
