@@ -28,6 +28,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from blocks.base import BlockError
+
 METHODS = ("tustin", "zoh", "backward_diff", "forward_diff")
 
 #: Weight ``alpha`` of the generalized bilinear transform behind each method
@@ -103,6 +105,32 @@ class DiscreteSS:
         """
         x = np.linalg.solve(np.eye(self.n_states) - self.A, self.B)
         return x, self.C @ x + self.D
+
+
+def shape_text(M: np.ndarray) -> str:
+    """``"3x2"`` for a 3 x 2 matrix, for error messages."""
+    return "x".join(map(str, M.shape))
+
+
+def check_state_matrices(p: dict, names: tuple[str, ...] = ("A", "B", "C")) -> tuple[int, int, int]:
+    """Check ``x' = A x + B u``, ``y = C x`` matrices in parameters ``p``; return ``(n, m, q)``.
+
+    Every matrix in ``names`` must be finite; ``A`` square and nonempty, ``B``
+    with n rows, ``C`` with n columns. Raises BlockError naming the parameter.
+    """
+    for name in names:
+        if not np.all(np.isfinite(p[name])):
+            raise BlockError(f"parameter '{name}' must be finite", param=name)
+    A, B, C = p["A"], p["B"], p["C"]
+    n = A.shape[0]
+    if A.shape[0] != A.shape[1] or A.size == 0:
+        raise BlockError(f"parameter 'A' must be a nonempty square matrix, got {shape_text(A)}", param="A")
+    if B.shape[0] != n:
+        hint = " (write a column as [[b1], [b2], ...])" if B.shape == (1, n) else ""
+        raise BlockError(f"parameter 'B' must have {n} rows (A is {n}x{n}), got {B.shape[0]}{hint}", param="B")
+    if C.shape[1] != n:
+        raise BlockError(f"parameter 'C' must have {n} columns (A is {n}x{n}), got {C.shape[1]}", param="C")
+    return n, B.shape[1], C.shape[0]
 
 
 def discretize(A, B, C, D, Ts: float, method: str) -> DiscreteSS:

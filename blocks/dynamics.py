@@ -17,7 +17,7 @@ from __future__ import annotations
 import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, NotCompiled, Param, as_batch, component
-from blocks.discretize import METHODS, DiscreteSS, discretize, tf_realization
+from blocks.discretize import METHODS, DiscreteSS, check_state_matrices, discretize, shape_text, tf_realization
 
 _METHOD = Param("tustin", "", "discretization method: " + ", ".join(METHODS), kind="str", choices=METHODS)
 _INITIAL_OUTPUT = Param(None, "", "start in the steady state with this output (default: zero state)", kind="vector")
@@ -37,10 +37,6 @@ def _per_channel(name: str, value, width: int) -> np.ndarray:
 def _fmt(value) -> str:
     arr = np.asarray(value, dtype=float).reshape(-1)
     return str(arr[0] if arr.size == 1 else arr.tolist())
-
-
-def _shape(M: np.ndarray) -> str:
-    return "x".join(map(str, M.shape))
 
 
 class Integrator(DiscreteBlock):
@@ -433,23 +429,11 @@ class StateSpace(DiscreteBlock):
     def setup(self) -> None:
         A, B, C = (self.p[k] for k in ("A", "B", "C"))
         D = np.atleast_2d(np.asarray(self.p["D"], dtype=float))
-        for name, M in (("A", A), ("B", B), ("C", C), ("D", D)):
-            if not np.all(np.isfinite(M)):
-                raise BlockError(f"parameter '{name}' must be finite", param=name)
-        n = A.shape[0]
-        if A.shape[0] != A.shape[1] or A.size == 0:
-            raise BlockError(f"parameter 'A' must be a nonempty square matrix, got {_shape(A)}", param="A")
-        if B.shape[0] != n:
-            hint = " (write a column as [[b1], [b2], ...])" if B.shape == (1, n) else ""
-            raise BlockError(f"parameter 'B' must have {n} rows (A is {n}x{n}), got {B.shape[0]}{hint}",
-                             param="B")
-        if C.shape[1] != n:
-            raise BlockError(f"parameter 'C' must have {n} columns (A is {n}x{n}), got {C.shape[1]}", param="C")
-        m, p = B.shape[1], C.shape[0]
+        n, m, p = check_state_matrices({**self.p, "D": D}, ("A", "B", "C", "D"))
         if D.shape == (1, 1) and D[0, 0] == 0:
             D = np.zeros((p, m))
         if D.shape != (p, m):
-            raise BlockError(f"parameter 'D' must be {p}x{m} (rows of C x columns of B), got {_shape(D)}",
+            raise BlockError(f"parameter 'D' must be {p}x{m} (rows of C x columns of B), got {shape_text(D)}",
                              param="D")
         x0 = np.asarray(self.p["x0"], dtype=float).reshape(-1)
         if x0.size not in (1, n):

@@ -17,10 +17,6 @@ from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Para
 __all__ = ["StateFeedback", "Mixer"]
 
 
-def _shape(M: np.ndarray) -> str:
-    return "x".join(map(str, M.shape))
-
-
 def elements(name: str, value, size: int, why: str, finite: bool = True) -> np.ndarray:
     """Parameter ``name`` as ``(size,)``: a scalar is repeated; else it must have ``size`` elements."""
     arr = np.asarray(value, dtype=float).reshape(-1)

@@ -15,15 +15,12 @@ from __future__ import annotations
 import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param, as_batch, rk4
+from blocks.discretize import check_state_matrices, shape_text
 from blocks.feedback import check_input_widths, elements
 
 __all__ = ["Observer", "DisturbanceObserver"]
 
 _METHODS = ("euler", "rk4")
-
-
-def _shape(M: np.ndarray) -> str:
-    return "x".join(map(str, M.shape))
 
 
 class _LinearObserver(DiscreteBlock):
@@ -50,22 +47,10 @@ class _LinearObserver(DiscreteBlock):
     def setup(self) -> None:
         p = self.p
         A, B, C, L = (p[k] for k in ("A", "B", "C", "L"))
-        for name, M in (("A", A), ("B", B), ("C", C), ("L", L)):
-            if not np.all(np.isfinite(M)):
-                raise BlockError(f"parameter '{name}' must be finite", param=name)
-        n = A.shape[0]
-        if A.shape[0] != A.shape[1] or A.size == 0:
-            raise BlockError(f"parameter 'A' must be a nonempty square matrix, got {_shape(A)}", param="A")
-        if B.shape[0] != n:
-            hint = " (write a column as [[b1], [b2], ...])" if B.shape == (1, n) else ""
-            raise BlockError(f"parameter 'B' must have {n} rows (A is {n}x{n}), got {B.shape[0]}{hint}",
-                             param="B")
-        if C.shape[1] != n:
-            raise BlockError(f"parameter 'C' must have {n} columns (A is {n}x{n}), got {C.shape[1]}", param="C")
-        m, q = B.shape[1], C.shape[0]
+        n, m, q = check_state_matrices(p, ("A", "B", "C", "L"))
         if L.shape != (n, q):
             hint = " (write a column as [[l1], [l2], ...])" if L.shape == (q, n) else ""
-            raise BlockError(f"parameter 'L' must be {n}x{q} (rows of A x rows of C), got {_shape(L)}{hint}",
+            raise BlockError(f"parameter 'L' must be {n}x{q} (rows of A x rows of C), got {shape_text(L)}{hint}",
                              param="L")
         if p["substeps"] < 1:
             raise BlockError(f"parameter 'substeps' must be at least 1, got {p['substeps']}", param="substeps")
@@ -277,7 +262,7 @@ class DisturbanceObserver(_LinearObserver):
         if Ld.shape != (self.m, self.q):
             hint = " (write a column as [[l1], [l2], ...])" if Ld.shape == (self.q, self.m) else ""
             raise BlockError(f"parameter 'Ld' must be {self.m}x{self.q} (columns of B x rows of C), "
-                             f"got {_shape(Ld)}{hint}", param="Ld")
+                             f"got {shape_text(Ld)}{hint}", param="Ld")
         self.Ld = Ld
         return elements("d0", self.p["d0"], self.m, f"B has {self.m} columns")
 
