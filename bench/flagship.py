@@ -28,17 +28,11 @@ from runner.diagram import load  # noqa: E402
 from runner.engine import simulate  # noqa: E402
 from runner.expr import PARAMETER_NAMESPACE  # noqa: E402
 
+from loops import FilterBank, tustin_ss  # noqa: E402  (bench/ is this script's folder)
+
 num, den = PARAMETER_NAMESPACE["num"], PARAMETER_NAMESPACE["den"]
 
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
-
-
-def tustin(num, den, Ts):
-    from scipy.signal import cont2discrete, tf2ss
-
-    A, B, C, D = tf2ss(num, den)
-    Ad, Bd, Cd, Dd, _ = cont2discrete((A, B, C, D), Ts, method="bilinear")
-    return Ad, Bd, Cd, Dd
 
 
 def hand_loop(p: dict, Ts: float, n_steps: int) -> np.ndarray:
@@ -46,11 +40,7 @@ def hand_loop(p: dict, Ts: float, n_steps: int) -> np.ndarray:
     Js, Jp, k, b = p["Js"], p["Jp"], p["k"], p["b"]
     A = np.array([[0, 0, 1, 0], [0, 0, 0, 1], [-k / Js, k / Js, -b / Js, b / Js], [k / Jp, -k / Jp, b / Jp, -b / Jp]])
     B = np.array([0, 0, 1 / Js, 0])
-    filters = {}
-    for name in ("F", "Cout", "Cin"):
-        G = p[name]
-        filters[name] = tustin(num(G), den(G), Ts)
-    xs = {name: np.zeros(f[0].shape[0]) for name, f in filters.items()}
+    bank = FilterBank({name: tustin_ss(num(p[name]), den(p[name]), Ts) for name in ("F", "Cout", "Cin")})
     sigma = p["sigma"]
     beta = (2 * sigma - Ts) / (2 * sigma + Ts)
     x = np.zeros(4)
@@ -63,30 +53,22 @@ def hand_loop(p: dict, Ts: float, n_steps: int) -> np.ndarray:
     def f(x, tau):
         return A @ x + B * tau
 
-    def tf_out(name, u):
-        Ad, Bd, Cd, Dd = filters[name]
-        return (Cd @ xs[name] + Dd[:, 0] * u)[0]
-
-    def tf_update(name, u):
-        Ad, Bd, Cd, Dd = filters[name]
-        xs[name] = Ad @ xs[name] + Bd[:, 0] * u
-
     for i in range(n_steps + 1):
         theta, phi = x[0], x[1]
         ref = amp if (i // half) % 2 == 0 else 0.0
-        rf = tf_out("F", ref)
+        rf = bank.out("F", ref)
         d_phi = beta * d_phi + (1 - beta) / Ts * (phi - phi_prev)
         d_th = beta * d_th + (1 - beta) / Ts * (theta - th_prev)
         e_phi = rf - phi
-        theta_r = tf_out("Cout", e_phi) - p["kD_phi"] * d_phi
+        theta_r = bank.out("Cout", e_phi) - p["kD_phi"] * d_phi
         e_th = theta_r - theta
-        tau = float(np.clip(tf_out("Cin", e_th) - p["kD_th"] * d_th, -tau_max, tau_max))
+        tau = float(np.clip(bank.out("Cin", e_th) - p["kD_th"] * d_th, -tau_max, tau_max))
         out[i] = phi
         if i == n_steps:
             break
-        tf_update("F", ref)
-        tf_update("Cout", e_phi)
-        tf_update("Cin", e_th)
+        bank.update("F", ref)
+        bank.update("Cout", e_phi)
+        bank.update("Cin", e_th)
         phi_prev, th_prev = phi, theta
         k1 = f(x, tau)
         k2 = f(x + Ts / 2 * k1, tau)

@@ -62,6 +62,26 @@ def tustin_ss(num, den, Ts: float):
     return Ad, Bd, Cd, Dd
 
 
+class FilterBank:
+    """Tustin-discretized SISO filters stepped by hand with numpy, as the hand loops do.
+
+    ``out(name, u)`` is ``C x + D u`` for this step, ``update(name, u)`` then
+    advances ``x = A x + B u``.
+    """
+
+    def __init__(self, filters: dict):
+        self.filters = filters
+        self.x = {name: np.zeros(f[0].shape[0]) for name, f in filters.items()}
+
+    def out(self, name: str, u: float) -> float:
+        Ad, Bd, Cd, Dd = self.filters[name]
+        return (Cd @ self.x[name] + Dd[:, 0] * u)[0]
+
+    def update(self, name: str, u: float) -> None:
+        Ad, Bd, Cd, Dd = self.filters[name]
+        self.x[name] = Ad @ self.x[name] + Bd[:, 0] * u
+
+
 def coefficients(design: dict) -> tuple[np.ndarray, int]:
     """The flat coefficient array :func:`float_loop` reads, and ``half`` (steps per half period)."""
     Ts = design["Ts"]
@@ -177,8 +197,7 @@ def fmu_loop(design: dict, fmu_path, n_steps: int) -> np.ndarray:
         fmu.exitInitializationMode()
         out_vrs = [vr[n] for n in ("theta", "phi", "thetadot", "phidot")]
         tau_vr = [vr["tau"]]
-        filters = {name: tustin_ss(*design[name], Ts) for name, _ in FILTERS}
-        xs = {name: np.zeros(f[0].shape[0]) for name, f in filters.items()}
+        bank = FilterBank({name: tustin_ss(*design[name], Ts) for name, _ in FILTERS})
         sigma = design["sigma"]
         beta = (2 * sigma - Ts) / (2 * sigma + Ts)
         half = int(round(design["period"] / 2 / Ts))
@@ -187,29 +206,21 @@ def fmu_loop(design: dict, fmu_path, n_steps: int) -> np.ndarray:
         theta, phi = fmu.getReal(out_vrs)[:2]
         out = np.empty(n_steps + 1)
 
-        def tf_out(name, u):
-            Ad, Bd, Cd, Dd = filters[name]
-            return (Cd @ xs[name] + Dd[:, 0] * u)[0]
-
-        def tf_update(name, u):
-            Ad, Bd, Cd, Dd = filters[name]
-            xs[name] = Ad @ xs[name] + Bd[:, 0] * u
-
         for i in range(n_steps + 1):
             ref = amp if (i // half) % 2 == 0 else 0.0
-            rf = tf_out("F", ref)
+            rf = bank.out("F", ref)
             d_phi = beta * d_phi + (1 - beta) / Ts * (phi - phi_prev)
             d_th = beta * d_th + (1 - beta) / Ts * (theta - th_prev)
             e_phi = rf - phi
-            theta_r = tf_out("Cout", e_phi) - kD_phi * d_phi
+            theta_r = bank.out("Cout", e_phi) - kD_phi * d_phi
             e_th = theta_r - theta
-            tau = float(np.clip(tf_out("Cin", e_th) - kD_th * d_th, -tau_max, tau_max))
+            tau = float(np.clip(bank.out("Cin", e_th) - kD_th * d_th, -tau_max, tau_max))
             out[i] = phi
             if i == n_steps:
                 break
-            tf_update("F", ref)
-            tf_update("Cout", e_phi)
-            tf_update("Cin", e_th)
+            bank.update("F", ref)
+            bank.update("Cout", e_phi)
+            bank.update("Cin", e_th)
             phi_prev, th_prev = phi, theta
             fmu.setReal(tau_vr, [tau])
             fmu.doStep(currentCommunicationPoint=i * Ts, communicationStepSize=Ts)

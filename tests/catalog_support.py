@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 
@@ -30,3 +32,9 @@ def same_tf(G, H, rtol=1e-9):
     np.testing.assert_allclose(gd * scale, hd, rtol=rtol, atol=1e-12 * np.abs(hd).max())
     np.testing.assert_allclose(gn * scale, hn, rtol=rtol, atol=1e-12 * np.abs(hn).max())
 
+
+
+def pair(wn: float, zeta: float) -> np.ndarray:
+    """The complex pole pair of ``s^2 + 2 zeta wn s + wn^2`` (zeta < 1)."""
+    wd = wn * math.sqrt(1 - zeta**2)
+    return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])

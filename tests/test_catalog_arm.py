@@ -37,7 +37,7 @@ import pytest
 from runner.diagram import load
 from runner.engine import simulate
 from runner.expr import resolve_parameters
-from tests.catalog_support import all_ports, same_tf, sig, to_control
+from tests.catalog_support import all_ports, pair, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -82,11 +82,6 @@ def model():
     B = np.array([[0.0], [B0]])
     C = np.array([[1.0, 0.0]])
     return A, B, C
-
-
-def pair(wn: float, zeta: float) -> np.ndarray:
-    wd = wn * math.sqrt(1 - zeta**2)
-    return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])
 
 
 def controller_gains(design: str):

@@ -45,7 +45,7 @@ from runner.engine import simulate
 from runner.expr import resolve_parameters
 from tests.blockharness import prepare
 from tests.blockharness import simulate as drive
-from tests.catalog_support import all_ports, same_tf, sig, to_control
+from tests.catalog_support import all_ports, pair, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -122,11 +122,6 @@ def model():
 
 CM = np.eye(4)[:2]
 CR = np.eye(4)[:1]
-
-
-def pair(wn: float, zeta: float) -> np.ndarray:
-    wd = wn * math.sqrt(1 - zeta**2)
-    return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])
 
 
 def augmented():

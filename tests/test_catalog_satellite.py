@@ -39,6 +39,7 @@ import pytest
 
 from runner.diagram import load
 from runner.engine import simulate
+from tests.catalog_support import pair
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 
@@ -81,11 +82,6 @@ def model():
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
     Cr = np.array([[0.0, 1.0, 0.0, 0.0]])
     return A, B, C, Cr
-
-
-def pair(wn: float, zeta: float) -> np.ndarray:
-    wd = wn * math.sqrt(1 - zeta**2)
-    return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])
 
 
 def controller_poles() -> np.ndarray:

@@ -46,6 +46,7 @@ import pytest
 
 from runner.diagram import load
 from runner.engine import simulate
+from tests.catalog_support import pair
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 STATE_DESIGNS = ("statefeedback", "observer", "dist_observer")
@@ -108,11 +109,6 @@ def lat_model():
     C = np.array([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0]])
     Cr = np.array([[1.0, 0.0, 0.0, 0.0]])
     return A, B, C, Cr
-
-
-def pair(wn: float, zeta: float) -> np.ndarray:
-    wd = wn * math.sqrt(1 - zeta**2)
-    return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])
 
 
 def controller_poles(loop: str) -> np.ndarray:
