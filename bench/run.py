@@ -128,29 +128,25 @@ def engine_variant(name: str, engine: str | None, log_dir: Path | None) -> Varia
 
 
 def compiled_step_variants() -> list[Variant]:
-    """COMPILED-STEP HOOK: rows for the compiled step of runner/compile.py, one per backend.
+    """Rows for the bare compiled step (runner/compile.py), one per backend: python and numba.
 
-    The contract assumed here (runner.compile as of this benchmark):
-    ``compile_step(plan)`` for a batch-1 plan of ``runner.engine.compile_plan``
-    returns a step with ``run(k0, k1, rows)`` stepping ``k0 <= k < k1`` and
-    appending each step's signal row (buffer order, ``plan.offsets``) to
-    ``rows``. A module-level ``BACKENDS`` tuple, when present, names the
-    backends, passed as ``compile_step(plan, backend=name)``; without it one
-    row runs the default. Compiling (source tabulation, code generation) is
-    setup, not timed per step. Adjust this function if that contract changes.
+    ``compile_step(plan)`` (python) and ``runner.numba_step.compile_numba(plan)``
+    (numba) for a batch-1 plan of ``runner.engine.compile_plan`` both return a
+    step with ``run(k0, k1, rows)`` stepping ``k0 <= k < k1`` and appending each
+    step's signal row (buffer order, ``plan.offsets``) to ``rows``. Code
+    generation and numba's compilation (a warm-up run on a throwaway plan) are
+    setup, not timed per step.
     """
-    try:
-        import runner.compile as rc
-    except ModuleNotFoundError as exc:
-        return [skipped("compiled step", f"runner.compile is not importable ({exc})")]
-    backends = getattr(rc, "BACKENDS", None) or (None,)
-    variants = []
-    for backend in backends:
-        def prepare(t_final, backend=backend):
-            d = load(FLAGSHIP, t_final=t_final)
-            plan = compile_plan(d)
-            step = rc.compile_step(plan) if backend is None else rc.compile_step(plan, backend=backend)
-            return plan, step
+    from runner.compile import compile_step
+    from runner.numba_step import compile_numba, installed
+
+    def bare(label: str, make, note: str) -> Variant:
+        def prepare(t_final):
+            warm = compile_plan(load(FLAGSHIP, t_final=t_final))
+            make(warm).run(0, 2, [])  # numba compiles (or loads its cache) at the first call
+            warm.finalize()
+            plan = compile_plan(load(FLAGSHIP, t_final=t_final))
+            return plan, make(plan)
 
         def execute(ctx):
             plan, step = ctx
@@ -162,8 +158,13 @@ def compiled_step_variants() -> list[Variant]:
             col = plan.offsets[PHI][0]
             return np.array([row[col] for row in rows])
 
-        label = "compiled step" + (f" [{backend}]" if backend else "")
-        variants.append(Variant(label, prepare, execute, note="runner.compile.compile_step, bare"))
+        return Variant(label, prepare, execute, note=note)
+
+    variants = [bare("compiled step [python]", compile_step, "runner.compile.compile_step, bare")]
+    if installed():
+        variants.append(bare("compiled step [numba]", compile_numba, "runner.numba_step.compile_numba, bare"))
+    else:
+        variants.append(skipped("compiled step [numba]", "numba is not installed"))
     return variants
 
 
@@ -248,6 +249,8 @@ def run_flagship(horizons: tuple[float, float], budget: float, log_dir: Path) ->
         engine_variant("engine default, MCAP log", None, log_dir),
         engine_variant("engine interpreted, no log", "interpreted", None),
         engine_variant("engine interpreted, MCAP log", "interpreted", log_dir),
+        engine_variant("engine numba, no log", "numba", None),
+        engine_variant("engine numba, MCAP log", "numba", log_dir),
         *compiled_step_variants(),
         *loop_variants(design, hand_params(d), d.Ts),
         *peer_variants(design),
@@ -584,6 +587,41 @@ def print_flagship(variants: list[Variant], horizons: tuple[float, float]) -> No
               f"{fmt(v.setup, '.3f'):>8s}  {note}{flag}")
 
 
+#: The issue's flagship targets: (what, row, baseline row, bound, "max" or "min" of row/baseline).
+TARGETS = [
+    ("default engine, no log <= 0.5x hand loop", "engine default, no log", HAND, 0.5, "max"),
+    ("default engine, MCAP log <= 1.0x hand loop", "engine default, MCAP log", HAND, 1.0, "max"),
+    ("compiled step <= 2x plain-float loop", "compiled step [python]", "plain-float loop", 2.0, "max"),
+    ("compiled step on numba <= 10x numba loop", "compiled step [numba]", "numba loop", 10.0, "max"),
+    ("bdsim >= 50x the default engine", "bdsim, all-discrete", "engine default, no log", 50.0, "min"),
+    ("PathSim >= 50x the default engine", "PathSim", "engine default, no log", 50.0, "min"),
+]
+
+
+def targets(variants: list[Variant], horizons: tuple[float, float]) -> list[dict]:
+    """Each target's ratio at both horizons, and whether it is met."""
+    by_name = {v.name: v for v in variants}
+    out = []
+    for what, row, base, bound, kind in TARGETS:
+        a, b = by_name.get(row), by_name.get(base)
+        ratios = {}
+        for h in horizons:
+            if a is not None and b is not None and h in a.us and h in b.us:
+                ratios[f"{h:g}"] = a.us[h] / b.us[h]
+        met = None if not ratios else all((r <= bound) if kind == "max" else (r >= bound) for r in ratios.values())
+        out.append({"target": what, "ratio": ratios, "met": met})
+    return out
+
+
+def print_targets(rows: list[dict]) -> None:
+    print("
+targets (ratio at each horizon):")
+    for row in rows:
+        ratios = " / ".join(f"{r:.3g}" for r in row["ratio"].values()) or "-"
+        verdict = {True: "met", False: "MISSED", None: "not measured"}[row["met"]]
+        print(f"  {row['target']:44s} {ratios:>18s}  {verdict}")
+
+
 def print_sections(res: dict) -> None:
     obs = res["observer"]
     print(f"\nobserver design study {obs['diagram']} ({obs['t_final']:g} s simulated):")
@@ -669,6 +707,8 @@ def main() -> int:
             "scaling": scaling(horizons, horizons[0], tmp, 2 if args.quick else 3),
         }
     print_flagship(variants, horizons)
+    goals = targets(variants, horizons)
+    print_targets(goals)
     print_sections(results)
     hand = next(v for v in variants if v.name == HAND)
     flagship = {}
@@ -686,7 +726,7 @@ def main() -> int:
         flagship[v.name] = entry
     doc = {"quick": args.quick, "horizons_s": list(horizons), "Ts": 0.01, "cores": os.cpu_count(),
            "python": platform.python_version(), "numpy": np.__version__, **info,
-           "flagship": flagship, **results, "elapsed_s": time.perf_counter() - started}
+           "flagship": flagship, "targets": goals, **results, "elapsed_s": time.perf_counter() - started}
     out = Path(args.json)
     out.parent.mkdir(parents=True, exist_ok=True)
     out.write_text(json.dumps(doc, indent=2, default=str))

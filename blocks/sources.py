@@ -207,7 +207,7 @@ class SquareWave(SourceBlock):
     def emit(self, g) -> None:
         s, f = g.temp(), g.temp()
         g.output(f"{s} = (t - {g.const(self.p['delay'])}) / {g.const(self._period)}")
-        g.output(f"{f} = {s} - {g.bind(math.floor)}({s} + {g.const(self._tol)})")
+        g.output(f"{f} = {s} - math.floor({s} + {g.const(self._tol)})")
         duty = g.const(self.p["duty"] - self._tol)
         for yj, high, low in zip(g.y[0], self._high[0], self._low[0]):
             g.output(f"{yj} = {g.const(high)} if {f} < {duty} else {g.const(low)}")

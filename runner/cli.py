@@ -77,9 +77,10 @@ def build_parser() -> argparse.ArgumentParser:
     run.add_argument("--seed", type=int, help="seed of noise and parameter draws (overrides the diagram's)")
     run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
     run.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
-    run.add_argument("--engine", choices=("auto", "compiled", "interpreted"), default="auto",
-                     help="step loop: compiled (generated float code, one sample), interpreted (numpy "
-                          "blocks), auto (compiled for a single run; default)")
+    run.add_argument("--engine", choices=("auto", "compiled", "numba", "interpreted"), default="auto",
+                     help="step loop: compiled (generated float code run by Python), numba (the same code "
+                          "compiled by numba; needs numba and every block compiled), interpreted (numpy "
+                          "blocks), auto (compiled; numba from 500000 steps where it can run; default)")
     run.add_argument("--allow-user-blocks", action="store_true",
                      help="allow block types given as 'module:Class' (runs that Python code)")
     run.set_defaults(handler=cmd_run)

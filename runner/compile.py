@@ -24,7 +24,19 @@ in :attr:`CompiledStep.source` for inspection.
 Numerics: the emitted lines follow each block's numpy arithmetic operation
 by operation (same order of sums and products), so the compiled run equals the
 default engine to rounding (1e-12 is the documented bound; most blocks match
-exactly, a matrix product may sum in another order).
+exactly, a matrix product may sum in another order, and ``math.sin`` may
+differ from ``numpy.sin`` in the last bit).
+
+Two backends run the same lines (:mod:`runner.numba_step` for the second):
+
+- ``python``: the generated function is executed by CPython (one sample);
+- ``numba``: the same lines compiled by numba in nopython mode, for one
+  sample or for a batch of them (a loop over the batch rows around the step
+  loop, each row with its own plant constants). It needs every block to emit
+  (no fallback block, nothing bound with :meth:`Emitter.bind`), and numba.
+  Both backends evaluate the same floating-point operations in the same order,
+  so they agree bit for bit (tested), except that numba's division by zero
+  gives inf or NaN (as numpy does) where CPython raises.
 """
 
 from __future__ import annotations
@@ -69,7 +81,7 @@ CAUGHT = (StepError, ArithmeticError, ValueError, np.linalg.LinAlgError)
 
 @dataclass
 class CompiledStep:
-    """A generated step function over the plan's signals; run with :meth:`run`."""
+    """A generated step function over the plan's signals (python backend); run with :meth:`run`."""
 
     plan: Plan
     source: str
@@ -80,6 +92,8 @@ class CompiledStep:
     blocks: list[str] = field(default_factory=list)
     #: (source block, rate factor, its table for the current chunk, indexed by k - k0).
     sources: list[tuple[Block, int, list]] = field(default_factory=list)
+    #: The engine name a run reports (``runner run --engine``).
+    engine: str = "compiled"
 
     def run(self, k0: int, k1: int, rows: list | None) -> None:
         """Steps ``k0 <= k < k1`` (``k1 <= n_steps + 1``); append each step's signal row to ``rows``.
@@ -90,7 +104,7 @@ class CompiledStep:
         """
         Ts = self.plan.Ts
         for blk, m, table in self.sources:
-            table[:] = [_source_row(blk, k * Ts) if k % m == 0 else None for k in range(k0, k1)]
+            table[:] = [source_row(blk, k * Ts)[0] if k % m == 0 else None for k in range(k0, k1)]
         self.function(k0, k1, self.state, rows)
 
 
@@ -109,7 +123,7 @@ class Emitter:
         The block's own sample period.
     """
 
-    def __init__(self, gen: "_Generator", blk: Block, u: list[list[str]], y: list[list[str]]):
+    def __init__(self, gen: "Generator", blk: Block, u: list[list[str]], y: list[list[str]]):
         self._gen = gen
         self._tag = gen.tag()
         self.block = blk
@@ -120,16 +134,27 @@ class Emitter:
         self.output_lines: list[str] = []
         self.update_lines: list[str] = []
 
-    def state(self, value: float) -> str:
-        """A new float that keeps its value from step to step, starting at ``value``."""
-        return self._gen.state(float(value), self._tag)
+    def state(self, value) -> str:
+        """A new float that keeps its value from step to step.
+
+        ``value`` is its start: a float (the same in every batch row, e.g. a
+        block's row-0 state when all rows start alike) or one value per row.
+        """
+        return self._gen.persistent(self._gen.states, value, self._tag, "x")
+
+    def param(self, value) -> str:
+        """A float that holds for the whole run: a float or one value per batch row (a plant's drawn constant)."""
+        return self._gen.persistent(self._gen.params, value, self._tag, "p")
 
     def temp(self) -> str:
         """A new name for a value used within one phase."""
         return self._gen.temp(self._tag)
 
     def bind(self, obj: Any) -> str:
-        """A global name for a Python object (a function, a table) the code calls or indexes."""
+        """A global name for a Python object (a function, a table) the code calls or indexes.
+
+        Code that binds runs on the python backend only.
+        """
         return self._gen.bind(obj)
 
     @staticmethod
@@ -151,56 +176,106 @@ class Emitter:
         terms = [f"{self.const(c)}*{n}" for c, n in zip(coefficients, names) if c != 0]
         return " + ".join(terms) if terms else "0.0"
 
-    def rk4(self, rhs: Callable, x: list[str], u: list[str], substeps: int) -> None:
+    def rk4(self, equations: Callable, x: list[str], u: list[str], substeps: int,
+            constants: dict[str, str] | None = None) -> None:
         """Update lines advancing states ``x`` over ``Ts`` by RK4 with ``u`` held.
 
-        ``rhs(t, x_tuple, u_tuple) -> tuple`` is the scalar right-hand side.
-        The arithmetic is that of :func:`blocks.base.rk4`.
+        ``equations(xp, t, x, u, v) -> tuple`` is the right-hand side written
+        over numbers through the math namespace ``xp``, ``v`` the floats named
+        in ``constants`` (name -> a name from :meth:`param`); it is recorded as
+        inline code (:mod:`runner.symbolic`) for each stage. The arithmetic is
+        that of :func:`blocks.base.rk4`. Raises NotCompiled if the equations
+        cannot be recorded.
         """
-        f = self.bind(rhs)
+        from runner.symbolic import Recorder, Symbol, namespace
+
+        rec = Recorder(self.temp, self.const)
+        xp = namespace(rec)
+        v = {name: Symbol(rec, text) for name, text in (constants or {}).items()}
         h = self.Ts / substeps
         hc, h2, h6 = self.const(h), self.const(h / 2), self.const(h / 6)
-        ut = "(" + "".join(f"{n}, " for n in u) + ")"
-        k = [self.temp() for _ in range(4)]
+        lines: list[str] = []
         ti = self.temp()
         indent = ""
         if substeps > 1:
             i = self.temp()
-            self.update(f"for {i} in range({substeps}):")
+            lines.append(f"for {i} in range({substeps}):")
             indent = "    "
-            self.update(f"{indent}{ti} = t + {i} * {hc}")
+            lines.append(f"{indent}{ti} = t + {i} * {hc}")
         else:
-            self.update(f"{ti} = t")
+            lines.append(f"{ti} = t")
 
-        def shifted(step: str, kk: str | None) -> str:
-            if kk is None:
-                return "(" + "".join(f"{n}, " for n in x) + ")"
-            return "(" + "".join(f"{n} + {step}*{kk}[{j}], " for j, n in enumerate(x)) + ")"
+        def stage(t_text: str, states: list[str]) -> list[str]:
+            if t_text != ti:
+                tname = self.temp()
+                lines.append(f"{indent}{tname} = {t_text}")
+                t_text = tname
+            result = equations(xp, Symbol(rec, t_text), tuple(Symbol(rec, n) for n in states),
+                               tuple(Symbol(rec, n) for n in u), v)
+            lines.extend(indent + line for line in rec.lines)
+            rec.lines.clear()
+            if len(result) != len(x):
+                raise NotCompiled(f"equations return {len(result)} derivatives for {len(x)} states")
+            return [rec.text(d) for d in result]
 
-        self.update(f"{indent}{k[0]} = {f}({ti}, {shifted('', None)}, {ut})")
-        self.update(f"{indent}{k[1]} = {f}({ti} + {h2}, {shifted(h2, k[0])}, {ut})")
-        self.update(f"{indent}{k[2]} = {f}({ti} + {h2}, {shifted(h2, k[1])}, {ut})")
-        self.update(f"{indent}{k[3]} = {f}({ti} + {hc}, {shifted(hc, k[2])}, {ut})")
-        for j, n in enumerate(x):
-            self.update(f"{indent}{n} = {n} + {h6}*({k[0]}[{j}] + 2*{k[1]}[{j}] + 2*{k[2]}[{j}] + {k[3]}[{j}])")
+        def shifted(step: str, k: list[str]) -> list[str]:
+            names = [self.temp() for _ in x]
+            lines.extend(f"{indent}{s} = {n} + {step}*{kj}" for s, n, kj in zip(names, x, k))
+            return names
+
+        k1 = stage(ti, x)
+        k2 = stage(f"{ti} + {h2}", shifted(h2, k1))
+        k3 = stage(f"{ti} + {h2}", shifted(h2, k2))
+        k4 = stage(f"{ti} + {hc}", shifted(hc, k3))
+        lines.extend(f"{indent}{n} = {n} + {h6}*({a} + 2*{b} + 2*{c} + {d})"
+                     for n, a, b, c, d in zip(x, k1, k2, k3, k4))
+        self.update_lines.extend(lines)
 
 
-class _Generator:
+@dataclass
+class Section:
+    """One block's generated code, with its position in the plan and its rate factor.
+
+    A tabulated source has no lines: ``table`` is its number among the
+    tabulated sources and ``names`` its output floats, read from the table by
+    the backend's own code.
+    """
+
+    index: int
+    m: int
+    out: list[str]
+    upd: list[str]
+    table: int | None = None
+    names: list[str] = field(default_factory=list)
+
+
+class Generator:
+    """The names and start values of one compiled step, and its blocks' sections.
+
+    ``states`` and ``params`` map a float's name to its start value, a float
+    or one value per batch row.
+    """
+
     def __init__(self):
-        self.state_names: list[str] = []
-        self.state_values: list[float] = []
-        self.globals: dict[str, Any] = {"_nan": math.nan, "_inf": math.inf, "_NonFinite": NonFinite,
+        self.states: dict[str, Any] = {}
+        self.params: dict[str, Any] = {}
+        self.globals: dict[str, Any] = {"math": math, "_nan": math.nan, "_inf": math.inf, "_NonFinite": NonFinite,
                                         "_array": np.array, "_Failed": BlockFailed, "_Catch": CAUGHT}
+        self.bound = 0
+        self.sections: list[Section] = []
+        self.fallback: list[str] = []
+        self.names: list[str] = []
+        self.sources: list[tuple[Block, int]] = []
+        self.signals: list[str] = []
         self._count = 0
 
     def tag(self) -> str:
         self._count += 1
         return f"b{self._count}"
 
-    def state(self, value: float, tag: str) -> str:
-        name = f"{tag}_x{len(self.state_names)}"
-        self.state_names.append(name)
-        self.state_values.append(value)
+    def persistent(self, table: dict[str, Any], value, tag: str, kind: str) -> str:
+        name = f"{tag}_{kind}{len(self.states) + len(self.params)}"
+        table[name] = value
         return name
 
     def temp(self, tag: str) -> str:
@@ -208,17 +283,25 @@ class _Generator:
         return f"{tag}_t{self._count}"
 
     def bind(self, obj: Any) -> str:
+        self.bound += 1
         name = f"_g{len(self.globals)}"
         self.globals[name] = obj
         return name
 
+    def start_values(self, table: dict[str, Any], batch: int) -> np.ndarray:
+        """``(batch, len(table))`` start values of ``states`` or ``params``."""
+        out = np.empty((batch, len(table)))
+        for j, value in enumerate(table.values()):
+            out[:, j] = value
+        return out
 
-def _source_row(blk: Block, t: float) -> tuple[float, ...]:
-    """A source's outputs at ``t``, flattened."""
-    row = []
-    for port, y in zip(blk.output_ports, blk.output(t, [])):
-        row.extend(np.broadcast_to(np.asarray(y, dtype=float), (1, blk.out_width[port.name]))[0].tolist())
-    return tuple(row)
+
+def source_row(blk: Block, t: float) -> np.ndarray:
+    """A source's outputs at ``t``, flattened per batch row: ``(batch, total width)``."""
+    ys = [np.asarray(y, dtype=float) for y in blk.output(t, [])]
+    batch = max((y.shape[0] for y in ys if y.ndim == 2), default=1)
+    return np.concatenate([np.broadcast_to(y, (batch, blk.out_width[port.name]))
+                           for port, y in zip(blk.output_ports, ys)], axis=1)
 
 
 def _fallback(e: Emitter, blk: Block) -> None:
@@ -237,70 +320,92 @@ def _fallback(e: Emitter, blk: Block) -> None:
         e.update(f"{upd}(t, {args})")
 
 
+def generate(plan: Plan) -> Generator:
+    """Every block's section of the compiled step of ``plan``, in schedule order.
+
+    Blocks are used, not copied: their current state is the compiled run's
+    initial state.
+    """
+    d = plan.diagram
+    gen = Generator()
+    signal = {port: [f"s{a + j}" for j in range(w)] for port, (a, w) in plan.offsets.items()}
+    gen.signals = [f"s{i}" for i in range(plan.S.shape[1])]
+    for index, (blk, m, _, _) in enumerate(plan.outputs):
+        gen.names.append(blk.name)
+        u = [signal[d.wiring[(blk.name, p.name)]] for p in blk.input_ports]
+        y = [signal[(blk.name, p.name)] for p in blk.output_ports]
+        if not blk.input_ports and not blk.has_update and not hasattr(blk, "emit"):
+            gen.sections.append(Section(index, m, [], [], len(gen.sources), [n for comps in y for n in comps]))
+            gen.sources.append((blk, m))
+            continue
+        e = Emitter(gen, blk, u, y)
+        try:
+            if not hasattr(blk, "emit"):
+                raise NotCompiled(type(blk).type_name())
+            blk.emit(e)
+        except NotCompiled:
+            e = Emitter(gen, blk, u, y)
+            _fallback(e, blk)
+            gen.fallback.append(blk.name)
+        gen.sections.append(Section(index, m, e.output_lines, e.update_lines))
+    return gen
+
+
+def _guarded(section: Section, lines: list[str], catch: bool) -> list[str]:
+    """A section's lines under its sample-hit condition, in a try naming its block when ``catch``."""
+    if not lines:
+        return []
+    if catch:
+        # try costs nothing until it catches (Python >= 3.11): a failure names its block.
+        lines = ["try:", *("    " + line for line in lines),
+                 "except _Catch as _e:", f"    raise _Failed({section.index}, k, _e) from _e"]
+    if section.m == 1:
+        return lines
+    return [f"if k % {section.m} == 0:", *("    " + line for line in lines)]
+
+
+def finite_check(signals: list[str]) -> str:
+    """An expression that is 0.0 when every signal is finite, NaN otherwise."""
+    # 0*x is 0 for every finite x and NaN for NaN or infinity: exact, and
+    # cannot overflow the way a plain sum of large finite values can.
+    return " + ".join(f"0.0*{s}" for s in signals) if signals else "0.0"
+
+
 def compile_step(plan: Plan) -> CompiledStep:
-    """Generate the step function of ``plan`` (batch 1). Blocks are used, not copied:
-    their current state is the compiled run's initial state."""
+    """Generate the step function of ``plan`` (batch 1) for the python backend."""
     if plan.batch != 1:
         raise ValueError("the compiled step runs one sample (batch 1)")
     d = plan.diagram
-    gen = _Generator()
-    signal = {port: [f"s{a + j}" for j in range(w)] for port, (a, w) in plan.offsets.items()}
-    width = plan.S.shape[1]
+    gen = generate(plan)
+    tables: list[list] = [[] for _ in gen.sources]
     out_code: list[str] = []
     upd_code: list[str] = []
-    fallback = []
-    names = []
-    sources: list[tuple[Block, int, list]] = []
-    for index, (blk, m, _, _) in enumerate(plan.outputs):
-        names.append(blk.name)
-        u = [signal[d.wiring[(blk.name, p.name)]] for p in blk.input_ports]
-        y = [signal[(blk.name, p.name)] for p in blk.output_ports]
-        e = Emitter(gen, blk, u, y)
-        if not blk.input_ports and not blk.has_update and not hasattr(blk, "emit"):
-            table: list = []
-            sources.append((blk, m, table))
-            row = e.temp()
-            e.output(f"{row} = {e.bind(table)}[k - k0]")
-            flat = [name for comps in y for name in comps]
-            e.output(", ".join(flat) + f"{',' if len(flat) == 1 else ''} = {row}")
-        else:
-            try:
-                if not hasattr(blk, "emit"):
-                    raise NotCompiled(type(blk).type_name())
-                blk.emit(e)
-            except NotCompiled:
-                e = Emitter(gen, blk, u, y)
-                _fallback(e, blk)
-                fallback.append(blk.name)
-        for code, lines in ((out_code, e.output_lines), (upd_code, e.update_lines)):
-            if not lines:
-                continue
-            # try costs nothing until it catches (Python >= 3.11): a failure names its block.
-            block = ["try:", *("    " + line for line in lines),
-                     "except _Catch as _e:", f"    raise _Failed({index}, k, _e) from _e"]
-            if m == 1:
-                code.extend(block)
-            else:
-                code.append(f"if k % {m} == 0:")
-                code.extend("    " + line for line in block)
-    signals = [f"s{i}" for i in range(width)]
-    persistent = signals + gen.state_names
-    values = [float(v) for v in plan.S[0]] + gen.state_values
+    for sec in gen.sections:
+        out = sec.out
+        if sec.table is not None:
+            row = f"_r{sec.table}"
+            out = [f"{row} = {gen.bind(tables[sec.table])}[k - k0]",
+                   ", ".join(sec.names) + f"{',' if len(sec.names) == 1 else ''} = {row}"]
+        out_code += _guarded(sec, out, catch=sec.table is None)
+        upd_code += _guarded(sec, sec.upd, catch=True)
+    signals = gen.signals
+    persistent = signals + list(gen.states)
+    values = [float(v) for v in plan.S[0]] + [float(v) for v in gen.start_values(gen.states, 1)[0]]
     unpack = ", ".join(persistent) + ("," if len(persistent) == 1 else "")
+    params = list(gen.params)
+    param_values = gen.bind([float(v) for v in gen.start_values(gen.params, 1)[0]])
     row = "(" + "".join(f"{s}, " for s in signals) + ")"
-    # 0*x is 0 for every finite x and NaN for NaN or infinity: exact, and
-    # cannot overflow the way a plain sum of large finite values can.
-    check = " + ".join(f"0.0*{s}" for s in signals) if signals else "0.0"
     body = [
         "def _chunk(k0, k1, st, rows):",
         f"    {unpack} = st",
+        *([f"    {', '.join(params)}, = {param_values}"] if params else []),
         f"    Ts = {Emitter.const(d.Ts)}",
         "    for k in range(k0, k1):",
         "        t = k * Ts",
         *("        " + line for line in out_code),
         "        if rows is not None:",
         f"            rows.append({row})",
-        f"        _c = {check}",
+        f"        _c = {finite_check(signals)}",
         "        if _c != 0.0:",
         f"            st[:] = [{', '.join(persistent)}]",
         "            raise _NonFinite(k)",
@@ -313,4 +418,5 @@ def compile_step(plan: Plan) -> CompiledStep:
     namespace = dict(gen.globals)
     # The source is generated here from the blocks' emitted lines only (see the module doc).
     exec(compile(source, f"<compiled step of {d.name}>", "exec"), namespace)
-    return CompiledStep(plan, source, namespace["_chunk"], values, fallback, names, sources)
+    return CompiledStep(plan, source, namespace["_chunk"], values, gen.fallback, gen.names,
+                        [(blk, m, table) for (blk, m), table in zip(gen.sources, tables)])

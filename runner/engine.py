@@ -23,7 +23,7 @@ import numpy as np
 
 from blocks.base import Block, BlockError, StepError
 from runner.diagram import Diagram, Port
-from runner.errors import DiagramError, Problem, SimulationError
+from runner.errors import DiagramError, InputError, Problem, SimulationError
 
 
 @dataclass
@@ -231,25 +231,44 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     return n
 
 
-ENGINES = ("auto", "compiled", "interpreted")
+ENGINES = ("auto", "compiled", "numba", "interpreted")
+#: ``auto`` turns to numba from this many steps: below it, numba's import and
+#: the loading of its cached machine code (about a second) cost more than the
+#: python compiled step spends (2-10 us a step).
+NUMBA_AUTO_STEPS = 500_000
 
 
 def choose_step(plan: Plan, engine: str):
     """The compiled step for ``plan``, or None to interpret.
 
-    ``auto`` and ``compiled`` compile a batch-1 plan (blocks without a
-    compiled form run their own numpy methods inside the generated step, at
-    the interpreted engine's cost, so compiling never loses); a batch is
-    interpreted. ``interpreted`` never compiles.
+    - ``compiled``: the python backend (:mod:`runner.compile`); blocks without
+      a compiled form run their own numpy methods inside the generated step,
+      at the interpreted engine's cost, so compiling never loses.
+    - ``numba``: the numba backend (:mod:`runner.numba_step`); needs numba and
+      every block compiled, else InputError saying why.
+    - ``auto``: ``compiled``, or ``numba`` for runs of at least
+      :data:`NUMBA_AUTO_STEPS` steps where it can run; a batch is interpreted.
+    - ``interpreted``: never compiles.
+
+    ``compiled`` and ``numba`` run one sample (batch 1).
     """
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     if engine == "interpreted" or plan.batch != 1:
-        if engine == "compiled":
+        if engine in ("compiled", "numba"):
             raise ValueError("the compiled step runs one sample (batch 1)")
         return None
     from runner.compile import compile_step
 
+    if engine == "numba" or (engine == "auto" and plan.n_steps >= NUMBA_AUTO_STEPS):
+        from runner.numba_step import NotAvailable, compile_numba, installed
+
+        if engine == "numba" or installed():
+            try:
+                return compile_numba(plan)
+            except NotAvailable as exc:
+                if engine == "numba":
+                    raise InputError(f"engine 'numba' cannot run diagram '{plan.diagram.name}': {exc}") from None
     return compile_step(plan)
 
 
@@ -287,6 +306,9 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         n = plan.n_steps + 1
         rec_cols = plan.columns(record)
         rec = np.full((n, batch, len(rec_cols)), np.nan)
+        # Before the log opens, so an engine that cannot run leaves no file; numba's
+        # machine code is made (or loaded) at the first step, with the log open.
+        step = choose_step(plan, engine)
         log = _open_log(plan, log_path, metadata) if log_path is not None else None
         taken = 0
 
@@ -312,9 +334,6 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
 
         status, error = "ok", None
         try:
-            # After the log is open: compiling tabulates the sources, which
-            # takes a while for long runs, and a Ctrl-C then still finds a log.
-            step = choose_step(plan, engine)
             active = sink if (record or log is not None) else None
             if step is None:
                 step_loop(plan, active, progress, progress_every)
@@ -343,7 +362,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         signals[port] = rec[:taken, :, col:col + w]
         col += w
     t = np.arange(taken) * diagram.Ts
-    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else "compiled",
+    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else step.engine,
                      [] if step is None else step.fallback)
 
 

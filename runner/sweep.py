@@ -47,13 +47,21 @@ chunks, hence the seeds and the draws.
 Batching limits
 ---------------
 ``--alpha`` alone, and list/grid variables (few distinct combinations), batch
-fully: one batch per combination per chunk, run by the interpreted engine on
-the batch dimension. A continuous variable (uniform, normal) makes every
+fully: one batch per combination per chunk. A batch runs on the numba
+backend of the compiled step (:mod:`runner.numba_step`: the rows side by
+side, each with its own drawn plant; about 0.06 us per sample and step on
+the flagship) where numba is installed and every block has a compiled form,
+else on the interpreted engine's batch dimension (numpy, about 0.25 us per
+sample and step plus 140 us per step). ``engine`` (``SweepSpec.engine``,
+``runner sweep --engine``) chooses: ``auto`` (that rule), ``numba`` (an error
+if it cannot), ``interpreted`` (numpy batches, compiled single samples never).
+A continuous variable (uniform, normal) makes every
 sample its own group: one diagram load (~30 ms for the flagship) and one
 batch-1 run per sample, correct but N single runs: a group of one sample runs
-the compiled step (:mod:`runner.compile`, about 7x the batch-1 interpreted
+the python compiled step (:mod:`runner.compile`, about 7x the batch-1 interpreted
 engine on the flagship; blocks without a compiled form run their own methods
-inside it); the ``engine`` column says which engine ran a sample. A diagram with an ``FMU`` block
+inside it), since its gains are literals in the generated code and numba would
+compile every sample anew; the ``engine`` column says which engine ran a sample. A diagram with an ``FMU`` block
 cannot batch at all (an FMU instance holds one state): each sample runs with
 batch 1, interpreted, and its own group seed, on one FMU instance per
 process, reset between samples with :meth:`blocks.fmu.FMU.reset` (a new
@@ -63,8 +71,8 @@ it).
 Per-sample results
 ------------------
 One table row per sample: ``sample``, ``chunk``, ``seed`` (the group's diagram
-seed), ``row`` (the sample's batch row), ``engine`` (``interpreted`` or
-``compiled``; empty when the sample did not load), the ``--vary`` values
+seed), ``row`` (the sample's batch row), ``engine`` (``interpreted``,
+``compiled`` or ``numba``; empty when the sample did not load), the ``--vary`` values
 (column = the parameter's name), the drawn plant constants (``block.constant`` for every
 uncertain constant of each plant with alpha > 0, read from the plant's
 ``values``), then per declared response ``<name>.rise_time`` [s],
@@ -268,6 +276,11 @@ class SweepSpec:
     batch_size: int = DEFAULT_BATCH_SIZE
     band_points: int = DEFAULT_BAND_POINTS
     allow_user_blocks: bool = False
+    #: auto, numba or interpreted (see "Batching limits").
+    engine: str = "auto"
+
+
+SWEEP_ENGINES = ("auto", "numba", "interpreted")
 
 
 @dataclass(frozen=True)
@@ -291,6 +304,7 @@ class ChunkTask:
     band_points: int
     band_width: int
     trace: tuple[int, ...] = ()
+    engine: str = "auto"
 
 
 @dataclass
@@ -362,6 +376,8 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
         raise SweepError(f"--band-points must be at least 1, got {spec.band_points}")
     if spec.seed is not None and spec.seed < 0:
         raise SweepError(f"--seed must be >= 0, got {spec.seed}")
+    if spec.engine not in SWEEP_ENGINES:
+        raise SweepError(f"--engine must be one of {', '.join(SWEEP_ENGINES)}, got {spec.engine!r}")
     path = Path(spec.diagram).resolve()
     overrides = dict(parse_override(item) for item in spec.set_items)
     names = [name for name, _ in spec.vary]
@@ -403,6 +419,8 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
     band_width = sum(base.blocks[b].out_width[p] for b, p in base.log)
     points = -(-(base.n_steps + 1) // stride)
     plants = tuple(_plants_with_draws(base))
+    if spec.engine == "numba":
+        _check_numba(base)
     trace = set(trace)
     sha = hashlib.sha256(base.text.encode("utf-8")).hexdigest()
     tasks = []
@@ -413,8 +431,27 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
             t_final=spec.t_final, allow_user_blocks=spec.allow_user_blocks, sweep_seed=seed, chunk=c,
             samples=idx, names=tuple(names), values=tuple(values[i] for i in idx), batchable=batchable,
             plant_columns=plants, band_stride=stride, band_points=points, band_width=band_width,
-            trace=tuple(i for i in idx if i in trace)))
+            trace=tuple(i for i in idx if i in trace), engine=spec.engine))
     return base, tasks, seed
+
+
+def _check_numba(diagram: Diagram) -> None:
+    """``--engine numba``: refuse up front what the numba backend cannot run."""
+    from runner.compile import generate
+    from runner.engine import compile_plan
+    from runner.numba_step import installed
+
+    if not installed():
+        raise SweepError("--engine numba: numba is not installed (pip install numba)")
+    if "FMU" in diagram.types.values():
+        raise SweepError("--engine numba: a diagram with an FMU block runs one sample at a time, interpreted")
+    plan = compile_plan(diagram, 1)
+    try:
+        fallback = generate(plan).fallback
+    finally:
+        plan.finalize()
+    if fallback:
+        raise SweepError(f"--engine numba: blocks without a compiled form: {', '.join(fallback)}")
 
 
 # -- running a chunk (worker or this process) ---------------------------------------------------
@@ -533,6 +570,34 @@ class _Recorder:
             self.bad_step[0] = k0 + j
             self.bad_col[0] = np.argmin(finite[j])
 
+    def run_numba(self, step) -> None:
+        """Run every step of a batch on the numba backend (:func:`_numba_batch`), recording as the loop would.
+
+        The response columns go straight into ``resp``, the band points into
+        the chunk's band array; traced rows get every step of the band columns
+        (recorded for every row then, so only for the few batches a trace asks for).
+        """
+        from runner.numba_step import BATCH_CHUNK_STEPS
+
+        n = self.resp.shape[2]
+        nr = len(self.resp_cols)
+        R = self.resp if self.trace is None else np.empty((self.resp.shape[0], len(step.every), n))
+        rows = self.band_rows
+        contiguous = len(rows) and np.array_equal(rows, np.arange(rows[0], rows[0] + len(rows)))
+        Q = self.bands[:, rows[0]:rows[0] + len(rows)] if contiguous else self.bands[:, rows]
+        for k0 in range(0, n, BATCH_CHUNK_STEPS):
+            step.run_batch(k0, min(k0 + BATCH_CHUNK_STEPS, n), R, 0, Q)
+        if not contiguous:
+            self.bands[:, rows] = Q
+        if self.trace is not None:
+            self.resp[:] = R[:, :nr]
+            self.trace[:] = R[self.trace_rows, nr:].transpose(2, 0, 1)
+        self.steps = self._k0 = n
+        self.bad_step[:] = step.BAD
+        width = step.plan.S.shape[1]
+        for r in np.flatnonzero(step.BAD >= 0):
+            self.bad_col[r] = np.argmin(np.isfinite(step.ST[r, :width]))
+
     def _flush(self) -> None:
         k1 = self.steps
         self.resp[:, :, self._k0:k1] = self._block[:k1 - self._k0].transpose(1, 2, 0)
@@ -542,6 +607,19 @@ class _Recorder:
         """Move the last partial block of response signals into ``resp``."""
         if self.steps > self._k0:
             self._flush()
+
+
+def _numba_batch(plan, rec: _Recorder):
+    """The numba backend for a batch, recording the response and band columns; None where it cannot run."""
+    from runner.numba_step import NotAvailable, compile_numba, installed
+
+    if not installed():
+        return None
+    every = rec.resp_cols if rec.trace is None else np.concatenate([rec.resp_cols, rec.band_cols])
+    try:
+        return compile_numba(plan, every, rec.band_cols, rec.stride)
+    except NotAvailable:
+        return None
 
 
 def _column_ports(plan) -> list[Port]:
@@ -631,12 +709,19 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
                             positions)
             if len(rec.band_cols) != task.band_width:
                 raise SimulationError("the logged signals have other widths with these parameter values")
-            # One sample: the compiled step (the same code runs it in every mode,
-            # and `runner run --engine compiled` re-runs it).
-            if plan.batch == 1 and task.batchable:
+            # A batch runs on numba where it can (the rows are independent there,
+            # so `runner run --engine numba` re-runs one alone), else as numpy;
+            # one sample runs the compiled step (`runner run --engine compiled`).
+            if task.engine == "interpreted" or not task.batchable:
+                step = None
+            elif plan.batch > 1 or task.engine == "numba":
+                step = _numba_batch(plan, rec)
+            else:
                 step = choose_step(plan, "auto")
             if step is None:
                 step_loop(plan, rec, check_finite=False)
+            elif step.engine == "numba":
+                rec.run_numba(step)
             else:
                 compiled_loop(plan, step, rec)
         error = None
@@ -645,7 +730,7 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
     if rec is not None:
         rec.finish()
     # the compiled step stops at a non-finite sample: that is the row's result, not a failure
-    if error is not None and not (step is not None and rec.bad_step[0] >= 0):
+    if error is not None and not (step is not None and step.engine == "compiled" and rec.bad_step[0] >= 0):
         if plan is not None:
             plan.finalize()
         if live:
@@ -653,7 +738,7 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
         return failed(_problems(error) if isinstance(error, DiagramError) else str(error))
     if not live:
         plan.finalize()
-    engine = "interpreted" if step is None else "compiled"
+    engine = "interpreted" if step is None else step.engine
     t = np.arange(plan.n_steps + 1) * diagram.Ts
     column_ports = _column_ports(plan)
     for r, (i, row) in enumerate(zip(positions, rows)):

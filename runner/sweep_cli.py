@@ -51,6 +51,10 @@ def add_sweep_command(subparsers, common: argparse.ArgumentParser) -> None:
     p.add_argument("--format", choices=("csv", "parquet"), default="csv", help="sample table format (default csv)")
     p.add_argument("--band-points", type=int, metavar="P",
                    help="at most P time points in the percentile bands (default 1000)")
+    p.add_argument("--engine", choices=("auto", "numba", "interpreted"), default="auto",
+                   help="how batches run: numba (the compiled step for every row at once; needs numba and "
+                        "every block compiled), interpreted (numpy on the batch dimension), auto (numba "
+                        "where it can run; default)")
     p.add_argument("--allow-user-blocks", action="store_true",
                    help="allow block types given as 'module:Class' (runs that Python code)")
     p.set_defaults(handler=cmd_sweep)
@@ -70,7 +74,7 @@ def cmd_sweep(args) -> int:
                          t_final=args.t_final,
                          batch_size=DEFAULT_BATCH_SIZE if args.batch_size is None else args.batch_size,
                          band_points=DEFAULT_BAND_POINTS if args.band_points is None else args.band_points,
-                         allow_user_blocks=args.allow_user_blocks)
+                         allow_user_blocks=args.allow_user_blocks, engine=args.engine)
         out = Path(args.output)
         if out.exists() and not out.is_dir():
             raise SweepError(f"-o {out}: exists and is not a directory")

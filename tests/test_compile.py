@@ -68,16 +68,27 @@ def test_multirate_noise_and_vector_signals(tmp_path):
     assert np.all(g[1:3] == g[0]) and g[3] != g[2]
 
 
+SQUARE_BLOCK = (
+    "from blocks.base import FunctionBlock\n"
+    "class Square(FunctionBlock):\n"
+    "    def setup(self):\n"
+    "        self.declare_input('in')\n"
+    "        self.declare_output('out')\n"
+    "    def output(self, t, u):\n"
+    "        return (u[0] ** 2,)\n")
+
+
 def test_block_without_compiled_form_runs_its_numpy_code_inside_the_compiled_step(tmp_path):
+    (tmp_path / "square_blocks.py").write_text(SQUARE_BLOCK)
     path = write(tmp_path, {
-        "blocks": {"r": {"type": "Ramp"}, "f": {"type": "Function", "params": {"expr": "u**2"}}},
+        "blocks": {"r": {"type": "Ramp"}, "f": {"type": "square_blocks:Square"}},
         "connections": [["r.out", "f.in"]],
     })
-    interpreted = simulate(load(path), record=[("f", "out")], engine="interpreted")
-    auto = simulate(load(path), record=[("f", "out")])
+    interpreted = simulate(load(path, allow_user_blocks=True), record=[("f", "out")], engine="interpreted")
+    auto = simulate(load(path, allow_user_blocks=True), record=[("f", "out")])
     assert auto.engine == "compiled" and auto.fallback == ["f"]
     np.testing.assert_array_equal(auto.signals[("f", "out")], interpreted.signals[("f", "out")])
-    plan = compile_plan(load(path))
+    plan = compile_plan(load(path, allow_user_blocks=True))
     assert compile_step(plan).fallback == ["f"]
     np.testing.assert_allclose(auto.signals[("f", "out")][:, 0, 0], (np.arange(21) * 0.1) ** 2, atol=1e-15)
 

@@ -77,7 +77,8 @@ def design_models(study: str, p: dict) -> dict:
     """Loop name -> (design-model plant, kp, kd, ki, designed wn, designed zeta).
 
     Plants written from the physical constants as in the book's chapter 5
-    (the inner loops replaced by their DC gain for the outer designs).
+    (the inner loops replaced by their DC gain for the outer designs, except
+    the satellite's, whose outer design model keeps the inner closed loop).
     """
     import control as ct
 
@@ -96,7 +97,9 @@ def design_models(study: str, p: dict) -> dict:
     if study == "satellite":
         Js, Jp, k, b = p["Js"], p["Jp"], p["k"], p["b"]
         P_in = 1 / ((Js + Jp) * s**2)
-        P_out = (b / Jp * s + k / Jp) / (s**2 + b / Jp * s + k / Jp)
+        # the inner PD loop closed on its design model (derivative on theta), DC gain kdc_th
+        T_in = p["kdc_th"] * p["kp_th"] / ((Js + Jp) * s**2 + p["kd_th"] * s + p["kp_th"])
+        P_out = T_in * (b / Jp * s + k / Jp) / (s**2 + b / Jp * s + k / Jp)
         return _named([("theta", P_in, p["kp_th"], p["kd_th"], 0.0, 2.2 / p["tr_th"], p["zeta_th"]),
                        ("phi", P_out, p["kp_phi"], p["kd_phi"], p["ki_phi"], 2.2 / p["tr_phi"], p["zeta_phi"])])
     if study == "mass":
@@ -148,8 +151,13 @@ PD_LOOPS = [sl for sl in LOOPS if sl not in FULL_PID]
 
 @pytest.mark.parametrize("study, loop", PD_LOOPS, ids=[f"{s}-{n}" for s, n in PD_LOOPS])
 def test_pd_gains_place_the_designed_poles(study, loop):
+    """The designed pair is the slowest closed-loop pair; further poles (an inner closed loop) well to its left."""
     P, kp, kd, ki, wn, zeta = design_models(study, params(study))[loop]
-    np.testing.assert_allclose(closed_loop_poles(P, kp, kd), second_order_poles(wn, zeta), rtol=1e-9, atol=1e-12)
+    poles = closed_loop_poles(P, kp, kd)
+    poles = poles[np.argsort(-poles.real, kind="stable")]
+    designed = second_order_poles(wn, zeta)
+    np.testing.assert_allclose(np.sort_complex(poles[:2]), designed, rtol=1e-9, atol=1e-12)
+    assert np.all(poles[2:].real < 5 * designed.real.max())
 
 
 @pytest.mark.parametrize("study, loop", sorted(FULL_PID), ids=[f"{s}-{n}" for s, n in sorted(FULL_PID)])
@@ -165,7 +173,7 @@ def test_integrator_keeps_the_design_model_stable(study, loop):
     poles = closed_loop_poles(P, kp, kd, ki)
     # an integrator of the wrong sign would put its pole in the right half plane
     assert np.all(poles.real < 0)
-    assert len(poles) == (3 if ki else 2)
+    assert len(poles) == len(P.poles()) + (1 if ki else 0)
 
 
 def test_inner_loop_dc_gains():
@@ -367,7 +375,9 @@ RESPONSES = {
     "arm": ("theta", "ref.out", "arm.theta", [1], 0.8),
     # segment 0 starts from the 10 deg balance test, not from rest
     "pendulum": ("z", "ref.out", "pendulum.z", [1], 5.0),
-    "satellite": ("phi", "ref.out", "satellite.phi", [1], 11.0),
+    # "poles": the 10-90 % rise of the designed pair wn^2/(s^2 + 2 zeta wn s + wn^2)
+    # (design_models): 2.2/wn is the rise only near zeta = 0.7; at 0.9 it is 2.88/wn (13.1 s at tr_phi = 10 s)
+    "satellite": ("phi", "ref.out", "satellite.phi", [1], "poles"),
     # None: tr = 2.2/wn of the loop's full PID placement (design_models)
     "mass": ("z", "ref.out", "mass.z", [1, 2], None),
     "ballbeam": ("z", "ref.out", "ballbeam.z", [1, 2], 10.0),
@@ -398,19 +408,28 @@ def measured(logs, key):
     return result
 
 
-ROUGH_TR = {
-    "satellite": "on the full 4-state plant the outer loop is much slower than the cascade design "
-                 "model (rise ~19 s for tr_phi = 11 s): kD_phi is large enough that the inner loop's "
-                 "lag matters; the linearized 4-state loop gives the same",
-}
+ROUGH_TR: dict[str, str] = {}
+
+
+def designed_rise(key):
+    """RESPONSES' designed rise time of ``key``, with None and "poles" computed from design_models."""
+    import control as ct
+
+    out, tr = RESPONSES[key][0], RESPONSES[key][4]
+    if not isinstance(tr, str) and tr is not None:
+        return tr
+    study = key.split("-")[0]
+    wn, zeta = design_models(study, params(study))[out][4:6]
+    if tr is None:
+        return 2.2 / wn
+    t = np.linspace(0, 20 / (zeta * wn), 20001)
+    y = ct.step_response(ct.tf([wn**2], [1, 2 * zeta * wn, wn**2]), t).outputs.reshape(-1)
+    return rise_and_overshoot(t, y, 0.0, 1.0)[0]
 
 
 @pytest.mark.parametrize("key", [marks(k, ROUGH_TR.get(k.split("-")[0])) for k in RESPONSES])
 def test_rise_time_within_20_percent_of_the_design(logs, key):
-    tr = RESPONSES[key][4]
-    if tr is None:
-        study = key.split("-")[0]
-        tr = 2.2 / design_models(study, params(study))[RESPONSES[key][0]][4]
+    tr = designed_rise(key)
     for rise, _ in measured(logs, key):
         assert rise == pytest.approx(tr, rel=0.2)
 
@@ -499,8 +518,9 @@ ROBUST_BATCH = 20
 # tracking tolerance: at the end of every settled step |y - r| < 2 % of the step size
 ROBUST_TOLERANCE = 0.02
 ROBUST_XFAIL = {
-    "arm": "one of the 20 draws (batch row 8) is still 0.34 rad short of the 50 deg step at its end "
-           "(the other 19 within 0.02 rad); arm_pid.json was not in this change",
+    "arm": "the book's measured-angle feedforward leaves (m g l/2 - 0.735) sin(theta) as a negative spring at "
+           "the 50 deg target; with kP = 0.1134 the loop is unstable for any ki, kD when m g l/2 > 0.883 N m "
+           "(13 % of alpha = 0.2 draws): seed-0 row 8 (m 0.584, l 0.338, m g l/2 0.966) diverges; the other 19 track",
     "ballbeam": "infeasible with |F| <= 15 N for the seed-0 draws: holding z = 0.4 m needs "
                 "F = m1 g z/l + m2 g/2, 15.06 N for one draw (m1 0.385, m2 2.320, l 0.409) and "
                 "14.8-14.9 N for two more; the shipped design (alpha = 0) diverges for every draw",

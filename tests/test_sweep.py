@@ -307,14 +307,14 @@ def test_the_table_round_trips_exactly(tmp_path):
     assert table == result.rows
 
 
-def test_continuous_values_are_one_group_each_run_by_the_compiled_step(tmp_path):
+def test_continuous_values_are_one_group_each_run_by_the_compiled_step_and_a_batch_on_numba(tmp_path):
     path = loop(tmp_path, t_final=1.0)
     result = run_sweep(SweepSpec(str(path), samples=5, seed=3, vary=(parse_vary("kp=normal(20,2)"),)))
     assert [row["row"] for row in result.rows] == [0] * 5
     assert len({row["seed"] for row in result.rows}) == 5
     assert {row["engine"] for row in result.rows} == {"compiled"}
     batched = run_sweep(SweepSpec(str(path), samples=5, seed=3, alpha=0.1))
-    assert {row["engine"] for row in batched.rows} == {"interpreted"}
+    assert {row["engine"] for row in batched.rows} == {"numba"}
 
 
 def test_a_non_finite_single_sample_on_the_compiled_step(tmp_path):
@@ -452,3 +452,52 @@ def test_fmu_samples_reuse_one_instance_and_match_fresh_runs(fmu_diagram):
         finally:
             plan.finalize()
         np.testing.assert_array_equal(result.traces[i], np.array(steps))
+
+
+# -- engines ---------------------------------------------------------------------------------
+
+def test_numba_and_numpy_batches_give_the_same_samples(tmp_path):
+    """The numba batch (rows side by side) against the interpreted engine's batch dimension."""
+    pytest.importorskip("numba")
+    path = loop(tmp_path)
+    common = dict(samples=12, seed=4, alpha=0.3, batch_size=5, trace=None)
+    common.pop("trace")
+    numba = run_sweep(SweepSpec(str(path), **common, engine="numba"), trace=[0, 7])
+    numpy = run_sweep(SweepSpec(str(path), **common, engine="interpreted"), trace=[0, 7])
+    assert {r["engine"] for r in numba.rows} == {"numba"} and {r["engine"] for r in numpy.rows} == {"interpreted"}
+    for a, b in zip(numba.rows, numpy.rows):
+        assert a["plant.m"] == b["plant.m"] and a["plant.k"] == b["plant.k"]  # the same draws
+        assert a["met_spec"] == b["met_spec"]
+        for key in ("z.rise_time", "z.overshoot", "z.settling_time", "z.ss_error", "z.peak_effort"):
+            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
+    for i in (0, 7):
+        np.testing.assert_allclose(numba.traces[i], numpy.traces[i], rtol=0, atol=1e-12)
+    np.testing.assert_allclose(numba.bands, numpy.bands, rtol=0, atol=1e-12)
+
+
+def test_a_numba_batch_marks_only_the_diverging_rows(tmp_path):
+    """Rows whose plant goes unstable stop alone; the table says where, like the numpy batch."""
+    pytest.importorskip("numba")
+    path = loop(tmp_path, t_final=30.0)
+    spec = dict(samples=10, seed=1, set_items=("kp=-1e5",), alpha=0.9, batch_size=10)
+    numba = run_sweep(SweepSpec(str(path), **spec, engine="numba"))
+    numpy = run_sweep(SweepSpec(str(path), **spec, engine="interpreted"))
+    statuses = [r["status"] for r in numba.rows]
+    assert statuses == [r["status"] for r in numpy.rows]
+    assert "non-finite" in statuses
+    assert [r["failures"] for r in numba.rows] == [r["failures"] for r in numpy.rows]
+
+
+def test_engine_numba_refuses_a_diagram_it_cannot_run(tmp_path):
+    pytest.importorskip("numba")
+    (tmp_path / "passblock.py").write_text(PASS_BLOCK)
+    path = loop(tmp_path)
+    doc = json.loads(path.read_text())
+    doc["blocks"]["p"] = {"type": "passblock:Pass"}
+    doc["connections"] = [["d.out", "p.in"] if c == ["d.out", "u.in2"] else c for c in doc["connections"]] + [
+        ["p.out", "u.in2"]]
+    path.write_text(json.dumps(doc))
+    with pytest.raises(SweepError, match=r"^--engine numba: blocks without a compiled form: p$"):
+        run_sweep(SweepSpec(str(path), samples=2, alpha=0.1, engine="numba", allow_user_blocks=True))
+    with pytest.raises(SweepError, match=r"^--engine must be one of auto, numba, interpreted, got 'fast'$"):
+        run_sweep(SweepSpec(str(path), samples=2, engine="fast", allow_user_blocks=True))

@@ -4,14 +4,13 @@ A plant declares its physical constants in ``parameters`` (with units and a
 one-line description), names its states, inputs and measured outputs, and
 writes its equations of motion once, in :meth:`Plant.equations`, over state
 and input components and the constants; the same code runs on numpy columns
-(the engine, batched) and on floats (the compiled step). The base class checks the constants, draws the
+(the engine, batched) and is recorded as inline code for the compiled step. The base class checks the constants, draws the
 uncertain ones (the book's ``alpha`` uncertainty), sets the initial state and
 declares the ports.
 """
 
 from __future__ import annotations
 
-import math
 from abc import abstractmethod
 from types import SimpleNamespace
 from typing import ClassVar
@@ -76,25 +75,28 @@ class Plant(ContinuousBlock):
 
         ``x`` and ``u`` are tuples of state and input components, ``v`` the
         constants by name; all are numpy arrays over the batch (``xp`` =
-        :data:`ARRAYS`) or floats (``xp`` = :data:`SCALARS`).
+        :data:`ARRAYS`), or symbols that record the operations as code for the
+        compiled step (:mod:`runner.symbolic`). Only arithmetic operators and
+        ``xp.sin``, ``xp.cos``, ``xp.clip`` are used, and a branch may test the
+        block's parameters but not these values.
         """
 
     def derivative(self, t: float, x: np.ndarray, u: list[np.ndarray]) -> np.ndarray:
         return columns(*self.equations(ARRAYS, t, tuple(x.T), tuple(ui[:, 0] for ui in u), self.values))
 
     def emit(self, g) -> None:
-        """Compiled step: outputs copy states; the update is RK4 over :meth:`equations` in floats."""
-        x = [g.state(v) for v in self.x[0]]
+        """Compiled step: outputs copy states; the update is RK4 over :meth:`equations`, inlined.
+
+        The drawn constants are per-row parameters of the compiled step, so one
+        compiled batch runs every row's own plant.
+        """
+        x = [g.state(self.x[:, i]) for i in range(len(self.states))]
         for port, i in zip(g.y, self._out_index):
             g.output(f"{port[0]} = {x[i]}")
         for name, xi in zip(g.y[-1], x):
             g.output(f"{name} = {xi}")
-        v = {name: float(values[0]) for name, values in self.values.items()}
-
-        def rhs(t, xs, us):
-            return self.equations(SCALARS, t, xs, us, v)
-
-        g.rk4(rhs, x, [port[0] for port in g.u], self.p["substeps"])
+        v = {name: g.param(values) for name, values in self.values.items()}
+        g.rk4(self.equations, x, [port[0] for port in g.u], self.p["substeps"], v)
 
     def setup(self) -> None:
         self._check_parameters()
@@ -145,9 +147,8 @@ class Plant(ContinuousBlock):
         return tuple(x[:, i : i + 1] for i in self._out_index) + (x,)
 
 
-#: The math the equations use, on numpy arrays and on floats.
+#: The math the equations use, on numpy arrays.
 ARRAYS = SimpleNamespace(sin=np.sin, cos=np.cos, clip=np.clip)
-SCALARS = SimpleNamespace(sin=math.sin, cos=math.cos, clip=lambda v, lo, hi: min(max(v, lo), hi))
 
 
 def columns(*cols: np.ndarray) -> np.ndarray:

@@ -1,0 +1,223 @@
+"""The compiled step's numba backend: the generated lines compiled to machine code.
+
+:func:`runner.compile.generate` gives each block's lines. Here they become one
+function over a batch of rows, compiled by numba in nopython mode::
+
+    _run(k0, k1, kR, ST, P, BAD, R, [Q,] T0, T1, ...)
+
+For each batch row ``r`` (skipping rows already failed, ``BAD[r] >= 0``) it
+loads the row's signals and states from ``ST[r]`` and its parameters (the
+plants' drawn constants) from ``P[r]``, takes the steps ``k0 <= k < k1``
+exactly as the python backend does, writes the recorded signals of step
+``k`` to ``R[r, :, k - kR]`` (and, every ``stride`` steps, to
+``Q[k // stride, r]``), and stores the row's floats back into ``ST[r]``.
+A row whose signals turn non-finite at step ``k`` stops there with
+``BAD[r] = k`` (its ``ST[r]`` then holds that step's signals). Tabulated
+sources (noise, tables) are read from ``T0, T1, ...``, each
+``(k1 - k0, batch, width)``, filled chunk by chunk from the blocks' own
+``output`` like the python backend's tables.
+
+The rows are independent, so a row's numbers do not depend on the batch it
+ran in: a sweep's sample re-runs alone bit for bit.
+
+Compiling takes a second or more, so the source is written once to
+``<cache>/compiled/step_<hash>.py`` (``<cache>`` as in
+:func:`blocks.fmu_archive.cache_root`) and compiled with numba's on-disk
+cache: the next run of the same structure loads machine code. The plants'
+constants are parameters, not literals, so every draw of alpha shares one
+compiled function.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import importlib.util
+import os
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+
+from blocks.base import Block
+from runner.compile import Emitter, Generator, NonFinite, finite_check, generate, source_row
+from runner.engine import Plan
+
+#: Steps per call of the batched function (a chunk of tabulated sources is this long).
+BATCH_CHUNK_STEPS = 2000
+
+
+class NotAvailable(Exception):
+    """The numba backend cannot run this plan (the message says why)."""
+
+
+def installed() -> bool:
+    """Whether numba can be imported (checked without importing it)."""
+    return importlib.util.find_spec("numba") is not None
+
+
+@dataclass
+class NumbaStep:
+    """A plan compiled by numba: batch rows run side by side, each its own sample.
+
+    ``every`` are the signal-buffer columns written at every step,
+    ``strided`` those written at every ``stride``-th step (a sweep's band
+    points). ``ST``, ``P`` and ``BAD`` hold every row's floats between chunks.
+    """
+
+    plan: Plan
+    source: str
+    function: Callable
+    ST: np.ndarray
+    P: np.ndarray
+    BAD: np.ndarray
+    every: np.ndarray
+    strided: np.ndarray
+    stride: int
+    blocks: list[str] = field(default_factory=list)
+    sources: list[tuple[Block, int]] = field(default_factory=list)
+    fallback: list[str] = field(default_factory=list)
+    engine: str = "numba"
+
+    @property
+    def state(self) -> np.ndarray:
+        """Row 0's floats (signals first), as :attr:`runner.compile.CompiledStep.state`."""
+        return self.ST[0]
+
+    def run_batch(self, k0: int, k1: int, R: np.ndarray, kR: int = 0, Q: np.ndarray | None = None) -> None:
+        """Steps ``k0 <= k < k1`` of every row not failed yet.
+
+        Writes ``R[row, c, k - kR]`` (``c`` indexing :attr:`every`) and, at the
+        steps with ``k % stride == 0``, ``Q[k // stride, row, c]`` (``c``
+        indexing :attr:`strided`). A row failing at step ``k`` leaves the
+        entries after ``k`` untouched and gets ``BAD[row] = k``.
+        """
+        L, B = k1 - k0, self.ST.shape[0]
+        Ts = self.plan.Ts
+        tables = []
+        for blk, m in self.sources:
+            table = np.full((L, B, sum(blk.out_width[p.name] for p in blk.output_ports)), np.nan)
+            for k in range(k0 + (-k0) % m, k1, m):
+                table[k - k0] = source_row(blk, k * Ts)
+            tables.append(table)
+        extra = (Q,) if len(self.strided) else ()
+        self.function(k0, k1, kR, self.ST, self.P, self.BAD, R, *extra, *tables)
+
+    def run(self, k0: int, k1: int, rows: list | None) -> None:
+        """The python backend's contract (batch 1): append signal rows, raise NonFinite."""
+        R = np.empty((1, len(self.every), k1 - k0))
+        self.run_batch(k0, k1, R, k0)
+        bad = int(self.BAD[0])
+        if rows is not None:
+            rows.extend(R[0, :, : (bad - k0 + 1) if bad >= 0 else k1 - k0].T)
+        if bad >= 0:
+            raise NonFinite(bad)
+
+
+def compile_numba(plan: Plan, every: np.ndarray | None = None, strided: np.ndarray | None = None,
+                  stride: int = 1) -> NumbaStep:
+    """Compile ``plan`` (any batch) with numba; raise NotAvailable if it cannot run there.
+
+    ``every`` defaults to all signal columns, ``strided`` to none.
+    """
+    if not installed():
+        raise NotAvailable("numba is not installed (pip install numba)")
+    gen = generate(plan)
+    if gen.fallback:
+        raise NotAvailable("blocks without a compiled form: " + ", ".join(gen.fallback))
+    if gen.bound:
+        raise NotAvailable("a block's compiled code calls Python objects")
+    width = plan.S.shape[1]
+    every = np.arange(width) if every is None else np.asarray(every, dtype=int)
+    strided = np.zeros(0, dtype=int) if strided is None else np.asarray(strided, dtype=int)
+    function = _load(source := _source(plan, gen, every, strided, stride))
+    B = plan.batch
+    ST = np.concatenate([plan.S, gen.start_values(gen.states, B)], axis=1)
+    P = gen.start_values(gen.params, B)
+    return NumbaStep(plan, source, function, ST, P, np.full(B, -1, dtype=np.int64), every, strided, stride,
+                     gen.names, gen.sources)
+
+
+def _source(plan: Plan, gen: Generator, every: np.ndarray, strided: np.ndarray, stride: int) -> str:
+    d = plan.diagram
+    tables = [f"T{i}" for i in range(len(gen.sources))]
+    persistent = gen.signals + list(gen.states)
+    out_code: list[str] = []
+    upd_code: list[str] = []
+    for sec in gen.sections:
+        out = sec.out
+        if sec.table is not None:
+            out = [f"{n} = T{sec.table}[k - k0, r, {j}]" for j, n in enumerate(sec.names)]
+        for code, lines in ((out_code, out), (upd_code, sec.upd)):
+            if lines and sec.m != 1:
+                code.append(f"if k % {sec.m} == 0:")
+                code.extend("    " + line for line in lines)
+            else:
+                code.extend(lines)
+    record = [f"R[r, {c}, k - kR] = {gen.signals[col]}" for c, col in enumerate(every)]
+    if len(strided):
+        record.append(f"if k % {stride} == 0:")
+        record += [f"    Q[k // {stride}, r, {c}] = {gen.signals[col]}" for c, col in enumerate(strided)]
+    args = "k0, k1, kR, ST, P, BAD, R" + (", Q" if len(strided) else "") + "".join(", " + t for t in tables)
+    body = [
+        f"def _run({args}):",
+        f"    Ts = {Emitter.const(d.Ts)}",
+        "    for r in range(ST.shape[0]):",
+        "        if BAD[r] >= 0:",
+        "            continue",
+        *(f"        {name} = ST[r, {j}]" for j, name in enumerate(persistent)),
+        *(f"        {name} = P[r, {j}]" for j, name in enumerate(gen.params)),
+        "        for k in range(k0, k1):",
+        "            t = k * Ts",
+        *("            " + line for line in out_code),
+        *("            " + line for line in record),
+        f"            _c = {finite_check(gen.signals)}",
+        "            if _c != 0.0:",
+        "                BAD[r] = k",
+        "                break",
+        f"            if k == {d.n_steps}:",
+        "                break",
+        *("            " + line for line in upd_code),
+        *(f"        ST[r, {j}] = {name}" for j, name in enumerate(persistent)),
+        "    return 0",
+    ]
+    return "\n".join(body) + "\n"
+
+
+_HEADER = ("# Generated by runner.numba_step from a diagram's compiled step; safe to delete.\n"
+           "import math\n\nfrom numba import njit\n\n_nan = math.nan\n_inf = math.inf\n\n\n"
+           "@njit(cache=True, error_model='numpy', nogil=True)\n")
+_LOADED: dict[str, Callable] = {}
+
+
+def _load(source: str) -> Callable:
+    """The numba function of ``source``, from this process, the disk cache, or compiled now."""
+    text = _HEADER + source
+    key = hashlib.sha256(text.encode()).hexdigest()[:24]
+    if key in _LOADED:
+        return _LOADED[key]
+    folder = cache_folder()
+    path = folder / f"step_{key}.py"
+    if not path.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    name = f"_runner_step_{key}"
+    spec = importlib.util.spec_from_file_location(name, path)
+    module = importlib.util.module_from_spec(spec)
+    # numba's cache finds the function's module by name when it loads machine code
+    sys.modules[name] = module
+    spec.loader.exec_module(module)
+    _LOADED[key] = module._run
+    return module._run
+
+
+def cache_folder() -> Path:
+    """Where the generated sources and numba's machine code are kept."""
+    from blocks.fmu_archive import cache_root
+
+    return cache_root() / "compiled"

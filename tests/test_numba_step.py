@@ -1,0 +1,161 @@
+"""The numba backend of the compiled step against the python backend and the interpreted engine."""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import runner
+from runner.diagram import load
+from runner.engine import compile_plan, simulate, step_loop
+from runner.errors import InputError
+from runner.numba_step import compile_numba
+
+pytest.importorskip("numba")
+
+ROOT = Path(__file__).resolve().parents[1]
+NATIVE_DIAGRAMS = sorted(p for p in (ROOT / "diagrams").glob("*.json") if "fmu" not in p.name)
+FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
+
+
+def all_ports(d):
+    return [(b, p.name) for b, blk in d.blocks.items() for p in blk.output_ports]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("path", NATIVE_DIAGRAMS, ids=lambda p: p.stem)
+def test_every_diagram_runs_on_numba_bit_for_bit_like_the_python_backend(path):
+    t_final = min(json.loads(path.read_text())["t_final"], 20.0)
+    d1, d2 = load(path, t_final=t_final), load(path, t_final=t_final)
+    python = simulate(d1, record=all_ports(d1), engine="compiled")
+    numba = simulate(d2, record=all_ports(d2), engine="numba")
+    assert (python.engine, numba.engine) == ("compiled", "numba")
+    assert python.fallback == numba.fallback == []
+    assert (numba.status, numba.steps) == (python.status, python.steps)
+    for port, sig in python.signals.items():
+        np.testing.assert_array_equal(numba.signals[port], sig, err_msg=str(port))
+
+
+def test_batch_rows_are_independent_samples(tmp_path):
+    """Each row of a numba batch equals that row's plant run alone, and the interpreted batch."""
+    B = 6
+    uncertain = {("satellite", "alpha"): 0.2}
+    plan = compile_plan(load(FLAGSHIP, t_final=30.0, block_overrides=uncertain), B)
+    cols = plan.columns([("satellite", "phi"), ("tau", "out")])
+    step = compile_numba(plan, cols)
+    n = plan.n_steps + 1
+    R = np.empty((B, len(cols), n))
+    for k0 in range(0, n, 700):  # chunks of another length than the engine's
+        step.run_batch(k0, min(k0 + 700, n), R)
+    assert np.all(step.BAD == -1)
+    drawn = next(b for b in plan.blocks if b.name == "satellite").values
+    assert len({float(v) for v in drawn["Js"]}) == B
+    for r in (0, 3, 5):
+        alone = {("satellite", "alpha"): 0.0, **{("satellite", name): float(values[r]) for name, values in drawn.items()
+                                                 if name in ("Js", "Jp", "k", "b")}}
+        single = compile_numba(compile_plan(load(FLAGSHIP, t_final=30.0, block_overrides=alone), 1), cols)
+        R1 = np.empty((1, len(cols), n))
+        single.run_batch(0, n, R1)
+        np.testing.assert_array_equal(R1[0], R[r])
+    full = simulate(load(FLAGSHIP, t_final=30.0, block_overrides=uncertain), batch=B, engine="interpreted",
+                    record=[("satellite", "phi")])
+    np.testing.assert_allclose(R[:, 0, :].T, full.signals[("satellite", "phi")][:, :, 0], rtol=0, atol=1e-12)
+
+
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+def test_non_finite_stops_a_numba_run_with_the_interpreted_error(tmp_path):
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps({
+        "name": "c", "Ts": 0.1, "t_final": 2000.0,
+        "blocks": {"one": {"type": "Constant", "params": {"value": 1.0}},
+                   "s": {"type": "Sum", "params": {"signs": "++"}},
+                   "d": {"type": "UnitDelay"},
+                   "g": {"type": "Gain", "params": {"K": 10.0}}},
+        "connections": [["one.out", "s.in1"], ["g.out", "s.in2"], ["s.out", "d.in"], ["d.out", "g.in"]],
+    }))
+    a = simulate(load(path), record=[("s", "out")], engine="interpreted")
+    b = simulate(load(path), record=[("s", "out")], engine="numba")
+    assert a.status == b.status == "error"
+    assert str(a.error) == str(b.error) and "non-finite value in" in str(b.error)
+    assert a.steps == b.steps
+    np.testing.assert_array_equal(a.signals[("s", "out")], b.signals[("s", "out")])
+
+
+def test_a_failed_row_stops_alone(tmp_path):
+    """In a batch, the row that overflows stops at its step; the others run to the end."""
+    path = tmp_path / "d.json"
+    path.write_text(json.dumps({
+        "name": "c", "Ts": 0.1, "t_final": 100.0,
+        "blocks": {"p": {"type": "MassSpringDamper", "params": {"alpha": 0.5, "x0": [1.0, 0.0]}},
+                   "k": {"type": "Gain", "params": {"K": 1e5}}},
+        "connections": [["p.z", "k.in"], ["k.out", "p.F"]],
+    }))
+    plan = compile_plan(load(path), 8)
+    step = compile_numba(plan)
+    n = plan.n_steps + 1
+    R = np.full((8, plan.S.shape[1], n), -7.0)
+    step.run_batch(0, n, R)
+    # the interpreted engine on the same batch, letting NaN ride: each row's first non-finite step
+    reference = compile_plan(load(path), 8)
+    first = np.full(8, -1)
+
+    def sink(k, t, S):
+        new = ~np.isfinite(S).all(axis=1) & (first < 0)
+        first[new] = k
+
+    with np.errstate(all="ignore"):
+        step_loop(reference, sink, check_finite=False)
+    assert np.all(first >= 0) and len(set(first)) > 1  # every row overflows, at different steps
+    np.testing.assert_array_equal(step.BAD, first)
+    for r in range(8):
+        assert np.isfinite(R[r, :, :first[r]]).all() and not np.isfinite(R[r, :, first[r]]).all()
+        assert np.all(R[r, :, first[r] + 1:] == -7.0)
+
+
+def test_a_diagram_with_a_python_only_block_is_refused_with_the_reason(tmp_path):
+    (tmp_path / "square_blocks.py").write_text(
+        "from blocks.base import FunctionBlock\n"
+        "class Square(FunctionBlock):\n"
+        "    def setup(self):\n"
+        "        self.declare_input('in')\n"
+        "        self.declare_output('out')\n"
+        "    def output(self, t, u):\n"
+        "        return (u[0] ** 2,)\n")
+    path = tmp_path / "sq.json"
+    path.write_text(json.dumps({"name": "sq", "Ts": 0.1, "t_final": 1.0,
+                                "blocks": {"r": {"type": "Ramp"}, "f": {"type": "square_blocks:Square"}},
+                                "connections": [["r.out", "f.in"]]}))
+    with pytest.raises(InputError, match=r"^engine 'numba' cannot run diagram 'sq': blocks without a compiled "
+                                         r"form: f$"):
+        simulate(load(path, allow_user_blocks=True), engine="numba")
+    out = tmp_path / "sq.mcap"
+    proc = subprocess.run([sys.executable, "-m", "runner.cli", "run", str(path), "--allow-user-blocks",
+                           "--engine", "numba", "-o", str(out)], capture_output=True, text=True, timeout=120)
+    assert proc.returncode == 2
+    assert proc.stderr == ("error: engine 'numba' cannot run diagram 'sq': blocks without a compiled form: f\n")
+    assert not out.exists() and not list(tmp_path.glob("*.part"))
+
+
+@pytest.mark.slow
+def test_runner_run_on_numba_writes_the_same_log_and_caches_machine_code(tmp_path):
+    env = {**os.environ, "FMU_RUNNER_CACHE": str(tmp_path / "cache")}
+    logs = {}
+    for engine in ("compiled", "numba", "numba"):
+        out = tmp_path / f"{engine}.mcap"
+        proc = subprocess.run([sys.executable, "-m", "runner.cli", "run", str(FLAGSHIP), "--engine", engine,
+                               "-o", str(out), "--t-final", "40"], capture_output=True, text=True, env=env,
+                              timeout=300)
+        assert proc.returncode == 0, proc.stderr
+        assert f"{engine} engine" in proc.stdout
+        logs[engine] = runner.read_log(out)
+    for name in ("satellite.phi", "satellite.theta", "phi_ref.out", "tau.out"):
+        np.testing.assert_array_equal(logs["numba"][name], logs["compiled"][name])
+    compiled = tmp_path / "cache" / "compiled"
+    assert len(list(compiled.glob("step_*.py"))) == 1
+    assert list((compiled / "__pycache__").glob("*.nbi")) and list((compiled / "__pycache__").glob("*.nbc"))
