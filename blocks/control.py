@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param
+from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param, component
 
 _THRESHOLD_MODES = ("derivative_threshold", "both")
 _BACK_CALCULATION_MODES = ("back_calculation", "both")
@@ -202,3 +202,40 @@ class PID(DiscreteBlock):
         self._derivative = derivative
         self._error_d1 = error
         self._y_d1 = np.broadcast_to(y, error.shape).copy()
+
+    def emit(self, g) -> None:
+        c = g.const
+        r, y = g.u[0], g.u[1]
+        ff = g.u[2] if self.p["feedforward"] else None
+        beta, gain = c(self._beta), c(1 - self._beta)
+        Ts, half = c(self.Ts), c(self.Ts / 2)
+        for j, uj in enumerate(g.y[0]):
+            rj, yj = component(r, j), component(y, j)
+            I, D = g.state(self._integrator[:, j]), g.state(self._derivative[:, j])
+            e_d1, y_d1 = g.state(self._error_d1[:, j]), g.state(self._y_d1[:, j])
+            # I[k] and D[k] between output and update
+            I_next, D_next = g.state(self._integrator[:, j]), g.state(self._derivative[:, j])
+            e = g.temp()
+            g.output(f"{e} = {rj} - {yj}")
+            change = f"{e} - {e_d1}" if self._on_error else f"{yj} - {y_d1}"
+            g.output(f"{D_next} = {beta} * {D} + {gain} * (({change}) / {Ts})")
+            increment = f"{half} * ({e} + {e_d1})"
+            if self._threshold is not None:
+                increment = f"{increment} if abs({D_next}) < {c(self._threshold[j])} else 0.0"
+            g.output(f"{I_next} = {I} + ({increment})")
+            sign = "+" if self._on_error else "-"
+            pid = f"{c(self._kp[j])} * {e} + {c(self._ki[j])} * {I_next} {sign} {c(self._kd[j])} * {D_next}"
+            u_unsat = g.temp()
+            g.output(f"{u_unsat} = {component(ff, j)} + ({pid})" if ff is not None else f"{u_unsat} = {pid}")
+            saturated = u_unsat
+            if self._lower[j] > -np.inf:
+                saturated = f"max({saturated}, {c(self._lower[j])})"
+            if self._upper[j] < np.inf:
+                saturated = f"min({saturated}, {c(self._upper[j])})"
+            g.output(f"{uj} = {saturated}")
+            if self._back_calculation:
+                g.output(f"{I_next} = {I_next} + {c(self._aw_gain[j])} * ({uj} - {u_unsat})")
+            g.update(f"{I} = {I_next}")
+            g.update(f"{D} = {D_next}")
+            g.update(f"{e_d1} = {rj} - {yj}")
+            g.update(f"{y_d1} = {yj}")

@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from blocks.base import BlockError, FunctionBlock, Param, SourceBlock
-from blocks.sources import at_or_after, common_width
+from blocks.base import BlockError, FunctionBlock, Param, SourceBlock, component
+from blocks.sources import EVENT_TOL, at_or_after, common_width
 
 
 class Disturbance(FunctionBlock):
@@ -85,6 +85,26 @@ class Disturbance(FunctionBlock):
 
     def output(self, t, u):
         return (u[0] + self.disturbance(t),)
+
+    def emit(self, g) -> None:
+        p = self.p
+        amplitude = [g.const(a) for a in p["amplitude"]]
+        if p["shape"] != "constant":
+            started = g.temp()
+            # at_or_after, with the threshold evaluated once
+            g.output(f"{started} = t >= {g.const(p['t_start'] - EVENT_TOL * self.Ts)}")
+        if p["shape"] == "sine":
+            s = g.temp()
+            g.output(f"{s} = {g.const(p['omega'])} * (t - {g.const(p['t_start'])})")
+            g.output(f"{s} = math.sin({s}) if {started} else 0.0")
+        for j, yj in enumerate(g.y[0]):
+            uj, aj = component(g.u[0], j), component(amplitude, j)
+            if p["shape"] == "constant":
+                g.output(f"{yj} = {uj} + {aj}")
+            elif p["shape"] == "step":
+                g.output(f"{yj} = {uj} + ({aj} if {started} else 0.0)")
+            else:
+                g.output(f"{yj} = {uj} + ({aj} * {s} if {started} else 0.0)")
 
 
 class Noise(SourceBlock):

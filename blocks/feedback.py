@@ -14,7 +14,7 @@ import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param
 
-__all__ = ["StateFeedback", "Mixer"]
+__all__ = ["StateFeedback", "Mixer", "deviation"]
 
 
 def elements(name: str, value, size: int, why: str, finite: bool = True) -> np.ndarray:
@@ -314,6 +314,50 @@ class StateFeedback(DiscreteBlock):
         if self.p["integrator"]:
             self._integrator, self._error_d1 = self._next
 
+    def emit(self, g) -> None:
+        p = self.p
+        inputs = iter(g.u)
+        r, x = next(inputs), next(inputs)
+        y = next(inputs) if p["integrator"] else None
+        ff = next(inputs) if p["feedforward"] else None
+        dhat = next(inputs) if p["disturbance_input"] else None
+        dx = [deviation(g, xi, xe) for xi, xe in zip(x, self.x_e)]
+        dr = [deviation(g, ri, re) for ri, re in zip(r, self.r_e)]
+        u_unsat = []
+        for i in range(self.m):
+            terms = f"{g.const(self.u_e[i])} - ({g.dot(self.K[i], dx)}) + ({g.dot(self.kr[i], dr)})"
+            if ff is not None:
+                terms += f" + {ff[i]}"
+            if dhat is not None:
+                terms += f" - {dhat[i]}"
+            u_unsat.append(_assign(g, terms))
+        if not p["integrator"]:
+            for ui, uu, lo, hi in zip(g.y[0], u_unsat, self.lower, self.upper):
+                g.output(f"{ui} = {_clip(g, uu, lo, hi)}")
+            return
+        half = g.const(self.Ts / 2)
+        integrator, error_d1 = self._integrator, self._error_d1
+        I = [g.state(integrator[:, j]) for j in range(self.m_r)]
+        e_d1 = [g.state(error_d1[:, j]) for j in range(self.m_r)]
+        # I[k] between output and update (as self._next)
+        I_next = [g.state(integrator[:, j]) for j in range(self.m_r)]
+        for j in range(self.m_r):
+            e = _assign(g, f"{r[j]} - {y[j]}")
+            increment = f"{half}*({e} + {e_d1[j]})"
+            if self._threshold is not None:
+                gate = e if self._gate_index is None else dx[self._gate_index[j]]
+                increment = f"{increment} if abs({gate}) < {g.const(self._threshold[j])} else 0.0"
+            g.output(f"{I_next[j]} = {I[j]} + ({increment})")
+        excess = []
+        for i, (ui, uu, lo, hi) in enumerate(zip(g.y[0], u_unsat, self.lower, self.upper)):
+            g.output(f"{uu} = {uu} - ({g.dot(self.ki[i], I_next)})")
+            g.output(f"{ui} = {_clip(g, uu, lo, hi)}")
+            excess.append(_assign(g, f"{ui} - {uu}"))
+        for j in range(self.m_r):
+            g.output(f"{I_next[j]} = {I_next[j]} + ({g.dot(self._aw[j], excess)})")
+            g.update(f"{I[j]} = {I_next[j]}")
+            g.update(f"{e_d1[j]} = {r[j]} - {y[j]}")
+
 
 class Mixer(FunctionBlock):
     r"""The VTOL's rotor mixing: total force and torque to the two rotor forces.
@@ -368,3 +412,33 @@ class Mixer(FunctionBlock):
         difference = tau / self.p["d"]  # fr - fl
         f_max = self.p["f_max"]
         return (np.clip((F + difference) / 2, 0.0, f_max), np.clip((F - difference) / 2, 0.0, f_max))
+
+    def emit(self, g) -> None:
+        (F,), (tau,) = g.u
+        (fr,), (fl,) = g.y
+        difference = _assign(g, f"{tau} / {g.const(self.p['d'])}")
+        f_max = g.const(self.p["f_max"])
+        g.output(f"{fr} = min(max(({F} + {difference}) / 2.0, 0.0), {f_max})")
+        g.output(f"{fl} = min(max(({F} - {difference}) / 2.0, 0.0), {f_max})")
+
+
+def _assign(g, expression: str) -> str:
+    """A new temporary of the compiled step holding ``expression``."""
+    name = g.temp()
+    g.output(f"{name} = {expression}")
+    return name
+
+
+def deviation(g, name: str, offset: float) -> str:
+    """``name - offset`` in the compiled step (``x - 0.0`` is ``x``, bit for bit)."""
+    return name if offset == 0 else _assign(g, f"{name} - {g.const(offset)}")
+
+
+def _clip(g, name: str, lower: float, upper: float) -> str:
+    """``np.clip(name, lower, upper)`` in the compiled step (no-op bounds left out)."""
+    code = name
+    if lower > -np.inf:
+        code = f"max({code}, {g.const(lower)})"
+    if upper < np.inf:
+        code = f"min({code}, {g.const(upper)})"
+    return code

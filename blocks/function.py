@@ -6,8 +6,8 @@ import keyword
 
 import numpy as np
 
-from blocks.base import REQUIRED, BlockError, FunctionBlock, Param, StepError
-from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, evaluate
+from blocks.base import REQUIRED, BlockError, FunctionBlock, NotCompiled, Param, StepError, component
+from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, evaluate, float_code
 
 __all__ = ["Function"]
 
@@ -32,6 +32,12 @@ class Function(FunctionBlock):
 
     The result must broadcast to ``(batch, width)``. With ``width`` 1 a result of
     shape ``(batch,)`` is one value per run.
+
+    In the compiled step an elementwise expression (numbers, ``t``, inputs of
+    width 1 or the output width, arithmetic, comparisons, conditionals and the
+    elementwise math functions; see :func:`blocks.expression.float_code`)
+    becomes float code per output element; anything else (indexing, matrix
+    products, reductions, ``%``, ``//``) runs this numpy evaluation instead.
 
     Ports
     -----
@@ -148,3 +154,15 @@ class Function(FunctionBlock):
                 f"(batch {batch}, width {width})"
             )
         return (y,)
+
+    def emit(self, g) -> None:
+        width = len(g.y[0])
+        if any(len(names) not in (1, width) for names in g.u):
+            raise NotCompiled("Function with inputs of another width than the output")
+        for j, yj in enumerate(g.y[0]):
+            variables = {"t": (g.t, False)}
+            for names, comps in zip(self._input_names, g.u):
+                for name in names:
+                    variables[name] = (component(comps, j), True)
+            code = float_code(self.p["expr"], self._ns, variables, j, width, g.const, g.temp, g.output)
+            g.output(f"{yj} = {code}")

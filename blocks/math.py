@@ -9,6 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param, component
+from blocks.expression import divide_code
 from blocks.sources import common_width
 
 
@@ -166,7 +167,8 @@ class Product(FunctionBlock):
     """An elementwise product and quotient of inputs.
 
     ``y = u_1^{e_1} * u_2^{e_2} * ... * u_N^{e_N}`` with ``e_i = +1`` for ``*``
-    and ``-1`` for ``/`` (division by zero gives inf/nan as in numpy).
+    and ``-1`` for ``/`` (division by zero gives inf/nan as in numpy, also in
+    the compiled step).
 
     Ports
     -----
@@ -197,6 +199,22 @@ class Product(FunctionBlock):
         for op, ui in zip(self._ops[1:], u[1:]):
             y = y * ui if op == "*" else y / ui
         return (y,)
+
+    def emit(self, g) -> None:
+        for j, yj in enumerate(g.y[0]):
+            y = component(g.u[0], j)
+            if self._ops[0] == "/":
+                y = self._step(g, divide_code(g.const(1.0), y, g.const))
+            for op, ui in zip(self._ops[1:], g.u[1:]):
+                uj = component(ui, j)
+                y = self._step(g, f"{y} * {uj}" if op == "*" else divide_code(y, uj, g.const))
+            g.output(f"{yj} = {y}")
+
+    @staticmethod
+    def _step(g, expression: str) -> str:
+        name = g.temp()
+        g.output(f"{name} = {expression}")
+        return name
 
 
 class _Bounded:
@@ -406,6 +424,10 @@ class Mux(FunctionBlock):
     def output(self, t, u):
         return (np.concatenate(u, axis=1),)
 
+    def emit(self, g) -> None:
+        for yj, uj in zip(g.y[0], [name for comps in g.u for name in comps]):
+            g.output(f"{yj} = {uj}")
+
 
 class Demux(FunctionBlock):
     """Split a vector into parts.
@@ -458,6 +480,11 @@ class Demux(FunctionBlock):
 
     def output(self, t, u):
         return tuple(u[0][:, s].copy() for s in self._slices)
+
+    def emit(self, g) -> None:
+        for s, ys in zip(self._slices, g.y):
+            for yj, uj in zip(ys, g.u[0][s]):
+                g.output(f"{yj} = {uj}")
 
 
 def _split_spec(p: dict) -> list[int | None]:

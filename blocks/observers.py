@@ -16,7 +16,7 @@ import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, Param, as_batch, rk4
 from blocks.discretize import check_state_matrices, shape_text
-from blocks.feedback import check_input_widths, elements
+from blocks.feedback import check_input_widths, deviation, elements
 
 __all__ = ["Observer", "DisturbanceObserver"]
 
@@ -115,6 +115,23 @@ class _LinearObserver(DiscreteBlock):
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self._z = self._z_new
         self._u_prev = u[0].copy()
+
+    def emit(self, g) -> None:
+        z = [g.state(self._z[:, j]) for j in range(self.z0.size)]
+        u_prev = [g.state(self._u_prev[:, i]) for i in range(self.m)]
+        # z[k] between output and update (as self._z_new)
+        z_new = [g.state(self._z[:, j]) for j in range(self.z0.size)]
+        w = [deviation(g, n, offset) for n, offset in zip(u_prev + g.u[1], [*self.u_e, *self.y_e])]
+        for j, zj in enumerate(z_new):
+            g.output(f"{zj} = ({g.dot(self._phi_T[:, j], z)}) + ({g.dot(self._gamma_T[:, j], w)})")
+        for name, zi, xe in zip(g.y[0], z_new, self.x_e):
+            g.output(f"{name} = {g.const(xe)} + {zi}")
+        for name, zi in zip(g.y[1] if len(g.y) > 1 else [], z_new[self.n:]):
+            g.output(f"{name} = {zi}")
+        for zj, zn in zip(z, z_new):
+            g.update(f"{zj} = {zn}")
+        for up, ui in zip(u_prev, g.u[0]):
+            g.update(f"{up} = {ui}")
 
 
 class Observer(_LinearObserver):
