@@ -19,7 +19,7 @@ class PID(DiscreteBlock):
         beta      = (2 sigma - Ts) / (2 sigma + Ts)
         D[k]      = beta D[k-1] + (1 - beta)/Ts (v[k] - v[k-1])   # dirty derivative
         I[k]      = I[k-1] + Ts/2 (e[k] + e[k-1])                 # trapezoid
-        u_unsat   = ff[k] + kp e[k] + ki I[k] + s kd D[k]
+        u_unsat   = ff[k] + kp e[k] + ki c[k] I[k] + s kd D[k]
         u[k]      = clip(u_unsat, lower, upper)
         I[k]     += Ts/ki (u[k] - u_unsat)                        # back-calculation
 
@@ -36,7 +36,12 @@ class PID(DiscreteBlock):
     ``u_unsat - u`` from ``ki I`` (a decay rate of 1/s), where the chapter's
     derivation (``1/ki``) would remove all of it. ``ff`` is 0 unless
     ``feedforward`` is true; it is added before the saturation, so the
-    saturation and the back-calculation act on the total effort.
+    saturation and the back-calculation act on the total effort. ``c`` is 1
+    unless ``integral_scale`` is true; then it is the ``scale`` input, which
+    schedules the integral term: with ``c = cos(theta)`` on the arm, ``ki I``
+    integrates the error of the gravity coefficient ``m g l/2`` fed forward as
+    ``(m g l/2) cos(theta)``, so the integral keeps up with the angle instead of
+    acting as a fixed torque (the back-calculation keeps its ``Ts/ki``).
 
     Initial values are the book's: ``I[-1] = D[-1] = e[-1] = 0`` and
     ``y[-1] = y0 = 0``, so a nonzero first sample ``y[0]`` gives the same
@@ -59,6 +64,8 @@ class PID(DiscreteBlock):
         Measurement.
     ff : input, width n, unit of u (only when ``feedforward`` is true)
         Feedforward / equilibrium effort added before the saturation.
+    scale : input, width n, dimensionless (only when ``integral_scale`` is true)
+        Factor ``c`` on the integral term.
     u : output, width n, unit of u
         Saturated control effort.
 
@@ -83,6 +90,8 @@ class PID(DiscreteBlock):
         required by ``"derivative_threshold"`` and ``"both"``.
     feedforward : bool
         Add the ``ff`` input.
+    integral_scale : bool
+        Multiply the integral term by the ``scale`` input.
     y0 : float or vector
         ``y[-1]``, the measurement before the first sample (unit of y;
         default 0 as the book).
@@ -103,6 +112,7 @@ class PID(DiscreteBlock):
         "threshold": Param(None, "", "integrate only while |D| < threshold (unit of y per s)",
                            kind="vector"),
         "feedforward": Param(False, "", "add the ff input before the saturation", kind="bool"),
+        "integral_scale": Param(False, "", "multiply the integral term ki I by the scale input", kind="bool"),
         "y0": Param(0.0, "", "measurement before the first sample, y[-1] (unit of y)", kind="vector"),
     }
 
@@ -131,6 +141,8 @@ class PID(DiscreteBlock):
         self.declare_input("y", None, "", "measurement")
         if p["feedforward"]:
             self.declare_input("ff", None, "", "feedforward effort added before the saturation")
+        if p["integral_scale"]:
+            self.declare_input("scale", None, "", "factor on the integral term ki I")
         self.declare_output("u", None, "", "saturated control effort")
 
     def _per_element(self, name: str, value, n: int, default: float) -> np.ndarray:
@@ -183,10 +195,11 @@ class PID(DiscreteBlock):
         if self._threshold is not None:
             increment = np.where(np.abs(derivative) < self._threshold, increment, 0.0)
         integrator = self._integrator + increment
+        ki = self._ki * u[-1] if self.p["integral_scale"] else self._ki
         if self._on_error:
-            pid = self._kp * error + self._ki * integrator + self._kd * derivative
+            pid = self._kp * error + ki * integrator + self._kd * derivative
         else:
-            pid = self._kp * error + self._ki * integrator - self._kd * derivative
+            pid = self._kp * error + ki * integrator - self._kd * derivative
         u_unsat = u[2] + pid if self.p["feedforward"] else pid
         u_sat = np.clip(u_unsat, self._lower, self._upper)
         if self._back_calculation:
@@ -207,6 +220,7 @@ class PID(DiscreteBlock):
         c = g.const
         r, y = g.u[0], g.u[1]
         ff = g.u[2] if self.p["feedforward"] else None
+        scale = g.u[-1] if self.p["integral_scale"] else None
         beta, gain = c(self._beta), c(1 - self._beta)
         Ts, half = c(self.Ts), c(self.Ts / 2)
         for j, uj in enumerate(g.y[0]):
@@ -224,7 +238,8 @@ class PID(DiscreteBlock):
                 increment = f"{increment} if abs({D_next}) < {c(self._threshold[j])} else 0.0"
             g.output(f"{I_next} = {I} + ({increment})")
             sign = "+" if self._on_error else "-"
-            pid = f"{c(self._kp[j])} * {e} + {c(self._ki[j])} * {I_next} {sign} {c(self._kd[j])} * {D_next}"
+            ki = c(self._ki[j]) if scale is None else f"{c(self._ki[j])} * {component(scale, j)}"
+            pid = f"{c(self._kp[j])} * {e} + {ki} * {I_next} {sign} {c(self._kd[j])} * {D_next}"
             u_unsat = g.temp()
             g.output(f"{u_unsat} = {component(ff, j)} + ({pid})" if ff is not None else f"{u_unsat} = {pid}")
             saturated = u_unsat

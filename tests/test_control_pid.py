@@ -23,7 +23,8 @@ class PIDControl:
     integrates only while the derivative is below ``vbar``, the delayed
     variables are stored, the unsaturated and saturated efforts are formed and
     the integrator is corrected by ``Ts/ki (u - u_unsat)`` when ``ki != 0``.
-    ``ff`` is the equilibrium effort added before the saturation.
+    ``ff`` is the equilibrium effort added before the saturation, ``scale`` the
+    factor on the integral term (the block's ``integral_scale``; 1 in the book).
     """
 
     def __init__(self, kp, ki, kd, lower, upper, Ts, sigma, on_error, vbar, back_calculation):
@@ -44,7 +45,7 @@ class PIDControl:
             return self.lower
         return u
 
-    def __call__(self, y_r, y, ff=0.0):
+    def __call__(self, y_r, y, ff=0.0, scale=1.0):
         Ts, beta = self.Ts, self.beta
         error = y_r - y
         if self.on_error:
@@ -56,9 +57,9 @@ class PIDControl:
         self.error_d1 = error
         self.y_d1 = y
         if self.on_error:
-            u_unsat = self.kp * error + self.ki * self.integrator + self.kd * self.differentiator
+            u_unsat = self.kp * error + self.ki * scale * self.integrator + self.kd * self.differentiator
         else:
-            u_unsat = self.kp * error + self.ki * self.integrator - self.kd * self.differentiator
+            u_unsat = self.kp * error + self.ki * scale * self.integrator - self.kd * self.differentiator
         u_unsat = ff + u_unsat
         u = self.sat(u_unsat)
         if self.back_calculation and self.ki != 0:
@@ -66,8 +67,8 @@ class PIDControl:
         return u
 
 
-def signals(rng, n_steps, batch, width, ff=False):
-    """Reference steps, a lagging noisy measurement with a nonzero start, and a feedforward."""
+def signals(rng, n_steps, batch, width, ff=False, scale=False):
+    """Reference steps, a lagging noisy measurement with a nonzero start, a feedforward, an integral scale."""
     edges = np.sort(rng.integers(1, n_steps, size=(4,)))
     levels = rng.uniform(-2, 2, size=(5, batch, width))
     r = np.empty((n_steps, batch, width))
@@ -82,13 +83,15 @@ def signals(rng, n_steps, batch, width, ff=False):
     sigs = [r, y]
     if ff:
         sigs.append(0.3 * np.sin(0.05 * np.arange(n_steps))[:, None, None] + rng.normal(0, 0.1, (1, batch, width)))
+    if scale:
+        sigs.append(np.cos(0.01 * np.arange(n_steps))[:, None, None] * rng.uniform(0.5, 1.5, (1, batch, width)))
     return sigs
 
 
 def run_block(params, sigs, Ts=TS):
     n_steps, batch, width = sigs[0].shape
     block = PID("pid", params, Ts)
-    widths = {"r": width, "y": width, "ff": width}
+    widths = {"r": width, "y": width, "ff": width, "scale": width}
     prepare(block, widths, batch)
     (u,) = simulate(block, lambda k, t: [s[k] for s in sigs], n_steps, batch=batch)
     return u
@@ -112,7 +115,8 @@ def run_book(params, sigs, row, col, Ts=TS):
     ff = params.get("feedforward", False)
     r, y = sigs[0][:, row, col], sigs[1][:, row, col]
     f = sigs[2][:, row, col] if ff else np.zeros_like(r)
-    return np.array([book(float(r[k]), float(y[k]), float(f[k])) for k in range(len(r))])
+    c = sigs[-1][:, row, col] if params.get("integral_scale") else np.ones_like(r)
+    return np.array([book(float(r[k]), float(y[k]), float(f[k]), float(c[k])) for k in range(len(r))])
 
 
 SATURATIONS = [
@@ -132,11 +136,12 @@ ANTI_WINDUP = [
 @pytest.mark.parametrize("anti_windup", ANTI_WINDUP)
 @pytest.mark.parametrize("derivative_on", ["measurement", "error"])
 @pytest.mark.parametrize("feedforward", [False, True])
-def test_matches_book_listing(saturation, anti_windup, derivative_on, feedforward):
+@pytest.mark.parametrize("integral_scale", [False, True])
+def test_matches_book_listing(saturation, anti_windup, derivative_on, feedforward, integral_scale):
     rng = np.random.default_rng(zlib.crc32(repr((saturation, anti_windup, derivative_on, feedforward)).encode()))
     params = {"kp": 1.3, "ki": 2.1, "kd": 0.2, "derivative_on": derivative_on,
-              "feedforward": feedforward, **saturation, **anti_windup}
-    sigs = signals(rng, 600, 1, 1, ff=feedforward)
+              "feedforward": feedforward, "integral_scale": integral_scale, **saturation, **anti_windup}
+    sigs = signals(rng, 600, 1, 1, ff=feedforward, scale=integral_scale)
     u = run_block(params, sigs)
     expected = run_book(params, sigs, 0, 0)
     np.testing.assert_array_equal(u[:, 0, 0], expected)

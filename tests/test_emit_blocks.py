@@ -88,6 +88,15 @@ def test_pid(tmp_path, derivative_on, anti_windup, feedforward, limits):
         assert u.min() == lower or u.max() == upper  # the saturation acts
 
 
+@pytest.mark.parametrize("anti_windup", ["back_calculation", "both"])
+def test_pid_with_a_scheduled_integral(tmp_path, anti_windup):
+    params = {"kp": 2.0, "ki": 1.5, "kd": 0.3, "limit": 1.0, "anti_windup": anti_windup, "threshold": 2.0,
+              "feedforward": True, "integral_scale": True}
+    check(write(tmp_path, {"pid": {"type": "PID", "params": params}},
+                [["sq.out", "pid.r"], ["s1.out", "pid.y"], ["ramp.out", "pid.ff"], ["s2.out", "pid.scale"]]),
+          ["pid"])
+
+
 def test_pid_vector_with_broadcast_reference_and_a_slower_rate(tmp_path):
     params = {"kp": [2.0, 1.0], "ki": [0.0, 3.0], "kd": [0.2, 0.5], "limit": [1.0, 2.0], "y0": [0.1, -0.2],
               "anti_windup": "both", "threshold": [1.0, 3.0]}

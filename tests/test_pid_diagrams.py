@@ -518,9 +518,6 @@ ROBUST_BATCH = 20
 # tracking tolerance: at the end of every settled step |y - r| < 2 % of the step size
 ROBUST_TOLERANCE = 0.02
 ROBUST_XFAIL = {
-    "arm": "the book's measured-angle feedforward leaves (m g l/2 - 0.735) sin(theta) as a negative spring at "
-           "the 50 deg target; with kP = 0.1134 the loop is unstable for any ki, kD when m g l/2 > 0.883 N m "
-           "(13 % of alpha = 0.2 draws): seed-0 row 8 (m 0.584, l 0.338, m g l/2 0.966) diverges; the other 19 track",
     "ballbeam": "infeasible with |F| <= 15 N for the seed-0 draws: holding z = 0.4 m needs "
                 "F = m1 g z/l + m2 g/2, 15.06 N for one draw (m1 0.385, m2 2.320, l 0.409) and "
                 "14.8-14.9 N for two more; the shipped design (alpha = 0) diverges for every draw",
