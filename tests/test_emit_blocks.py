@@ -90,8 +90,8 @@ def test_pid(tmp_path, derivative_on, anti_windup, feedforward, limits):
 
 @pytest.mark.parametrize("anti_windup", ["back_calculation", "both"])
 def test_pid_with_a_scheduled_integral(tmp_path, anti_windup):
-    params = {"kp": 2.0, "ki": 1.5, "kd": 0.3, "limit": 1.0, "anti_windup": anti_windup, "threshold": 2.0,
-              "feedforward": True, "integral_scale": True}
+    params = {"kp": 2.0, "ki": 1.5, "kd": 0.3, "limit": 1.0, "anti_windup": anti_windup,
+              "feedforward": True, "integral_scale": True, **({"threshold": 2.0} if anti_windup == "both" else {})}
     check(write(tmp_path, {"pid": {"type": "PID", "params": params}},
                 [["sq.out", "pid.r"], ["s1.out", "pid.y"], ["ramp.out", "pid.ff"], ["s2.out", "pid.scale"]]),
           ["pid"])
