@@ -197,3 +197,36 @@ def test_fmu_sweep_is_identical_on_local_workers(tmp_path):
     assert b.returncode == 0, b.stderr
     for name in ("samples.csv", "bands.mcap"):
         assert (tmp_path / "a" / name).read_bytes() == (tmp_path / "b" / name).read_bytes(), name
+
+
+@pytest.mark.parametrize("engine", ["interpreted", "numba"])
+def test_engine_option_picks_how_batches_run(tmp_path, engine):
+    pytest.importorskip("numba")
+    proc = cli("sweep", FLAGSHIP, "-o", tmp_path, "--samples", "4", "--alpha", "0.2", "--t-final", "2",
+               "--engine", engine)
+    assert proc.returncode == 0, proc.stderr
+    with open(tmp_path / "samples.csv") as f:
+        assert {r["engine"] for r in csv.DictReader(f)} == {engine}
+    assert f"--engine {engine}" in proc.stdout  # the re-run line replays it on the same engine
+
+
+def test_engine_numba_refusal_is_one_line_and_exit_2(tmp_path):
+    pytest.importorskip("numba")
+    (tmp_path / "halve_blocks.py").write_text(
+        "from blocks.base import FunctionBlock\n"
+        "class Halve(FunctionBlock):\n"
+        "    def setup(self):\n"
+        "        self.declare_input('in')\n"
+        "        self.declare_output('out')\n"
+        "    def output(self, t, u):\n"
+        "        return (u[0] / 2,)\n")
+    doc = json.loads(FLAGSHIP.read_text())
+    doc["blocks"]["half"] = {"type": "halve_blocks:Halve"}
+    doc["connections"].append(["satellite.phi", "half.in"])
+    path = tmp_path / "flagship_halved.json"
+    path.write_text(json.dumps(doc))
+    proc = cli("sweep", path, "-o", tmp_path / "o", "--samples", "2", "--alpha", "0.1", "--engine", "numba",
+               "--allow-user-blocks")
+    assert proc.returncode == 2
+    assert proc.stderr == "error: --engine numba: blocks without a compiled form: half\n"
+    assert not (tmp_path / "o").exists()
