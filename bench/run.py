@@ -614,8 +614,7 @@ def targets(variants: list[Variant], horizons: tuple[float, float]) -> list[dict
 
 
 def print_targets(rows: list[dict]) -> None:
-    print("
-targets (ratio at each horizon):")
+    print("\ntargets (ratio at each horizon):")
     for row in rows:
         ratios = " / ".join(f"{r:.3g}" for r in row["ratio"].values()) or "-"
         verdict = {True: "met", False: "MISSED", None: "not measured"}[row["met"]]

@@ -94,7 +94,10 @@ def test_block_without_compiled_form_runs_its_numpy_code_inside_the_compiled_ste
 
 
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_non_finite_stops_compiled_run_with_same_error(tmp_path):
+@pytest.mark.parametrize("engine", ["compiled", "numba"])
+def test_non_finite_stops_compiled_run_with_same_error(tmp_path, engine):
+    if engine == "numba":
+        pytest.importorskip("numba")
     # A diverging loop: x' = 50 x through a gain, overflowing float range.
     path = write(tmp_path, {
         "t_final": 2000.0,
@@ -105,8 +108,8 @@ def test_non_finite_stops_compiled_run_with_same_error(tmp_path):
         "connections": [["one.out", "s.in1"], ["g.out", "s.in2"], ["s.out", "d.in"], ["d.out", "g.in"]],
     })
     a = simulate(load(path), record=[("s", "out")], engine="interpreted")
-    b = simulate(load(path), record=[("s", "out")], engine="compiled")
-    assert a.status == b.status == "error"
+    b = simulate(load(path), record=[("s", "out")], engine=engine)
+    assert a.status == b.status == "error" and b.engine == engine
     assert str(a.error) == str(b.error)
     assert "non-finite value in" in str(b.error)
     assert a.steps == b.steps

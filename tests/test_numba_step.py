@@ -16,6 +16,7 @@ from runner.diagram import load
 from runner.engine import compile_plan, simulate, step_loop
 from runner.errors import InputError
 from runner.numba_step import compile_numba
+from tests.test_compile import SQUARE_BLOCK
 
 pytest.importorskip("numba")
 
@@ -68,25 +69,6 @@ def test_batch_rows_are_independent_samples(tmp_path):
     np.testing.assert_allclose(R[:, 0, :].T, full.signals[("satellite", "phi")][:, :, 0], rtol=0, atol=1e-12)
 
 
-@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
-def test_non_finite_stops_a_numba_run_with_the_interpreted_error(tmp_path):
-    path = tmp_path / "d.json"
-    path.write_text(json.dumps({
-        "name": "c", "Ts": 0.1, "t_final": 2000.0,
-        "blocks": {"one": {"type": "Constant", "params": {"value": 1.0}},
-                   "s": {"type": "Sum", "params": {"signs": "++"}},
-                   "d": {"type": "UnitDelay"},
-                   "g": {"type": "Gain", "params": {"K": 10.0}}},
-        "connections": [["one.out", "s.in1"], ["g.out", "s.in2"], ["s.out", "d.in"], ["d.out", "g.in"]],
-    }))
-    a = simulate(load(path), record=[("s", "out")], engine="interpreted")
-    b = simulate(load(path), record=[("s", "out")], engine="numba")
-    assert a.status == b.status == "error"
-    assert str(a.error) == str(b.error) and "non-finite value in" in str(b.error)
-    assert a.steps == b.steps
-    np.testing.assert_array_equal(a.signals[("s", "out")], b.signals[("s", "out")])
-
-
 def test_a_failed_row_stops_alone(tmp_path):
     """In a batch, the row that overflows stops at its step; the others run to the end."""
     path = tmp_path / "d.json"
@@ -119,14 +101,7 @@ def test_a_failed_row_stops_alone(tmp_path):
 
 
 def test_a_diagram_with_a_python_only_block_is_refused_with_the_reason(tmp_path):
-    (tmp_path / "square_blocks.py").write_text(
-        "from blocks.base import FunctionBlock\n"
-        "class Square(FunctionBlock):\n"
-        "    def setup(self):\n"
-        "        self.declare_input('in')\n"
-        "        self.declare_output('out')\n"
-        "    def output(self, t, u):\n"
-        "        return (u[0] ** 2,)\n")
+    (tmp_path / "square_blocks.py").write_text(SQUARE_BLOCK)
     path = tmp_path / "sq.json"
     path.write_text(json.dumps({"name": "sq", "Ts": 0.1, "t_final": 1.0,
                                 "blocks": {"r": {"type": "Ramp"}, "f": {"type": "square_blocks:Square"}},

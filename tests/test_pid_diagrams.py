@@ -115,8 +115,9 @@ def design_models(study: str, p: dict) -> dict:
         ze = l / 2
         P_in = (l / (m2 * l**2 / 3 + m1 * ze**2)) / s**2
         P_out = -g / s**2
-        return _named([("theta", P_in, p["kp_th"], p["kd_th"], 0.0, 2.2 / p["tr_th"], p["zeta_th"]),
-                       ("z", P_out, p["kp_z"], p["kd_z"], p["ki_z"], 2.2 / (10 * p["tr_th"]), p["zeta_z"])])
+        # inner loop: full PID placement (the integrator takes the uncertain equilibrium force)
+        return _named([("theta", P_in, p["kp_th"], p["kd_th"], p["ki_th"], 2.2 / p["tr_th"], p["zeta_th"]),
+                       ("z", P_out, p["kp_z"], p["kd_z"], p["ki_z"], 2.2 / p["tr_z"], p["zeta_z"])])
     if study == "vtol":
         M = p["mc"] + 2 * p["mr"]
         J = p["Jc"] + 2 * p["mr"] * p["d"] ** 2
@@ -145,7 +146,7 @@ def test_loop_table_covers_every_design():
 
 # loops whose PID places the whole characteristic polynomial (s^2 + 2 zeta wn s + wn^2)(s + p_i)
 # (the book's ch. 10 alternative), with the integrator pole p_i = wn
-FULL_PID = {("mass", "z")}
+FULL_PID = {("mass", "z"), ("ballbeam", "theta")}
 PD_LOOPS = [sl for sl in LOOPS if sl not in FULL_PID]
 
 
@@ -346,7 +347,8 @@ def linear_step_response(study: str, p: dict, t: np.ndarray, output: str):
                          ["F"], ["z", "theta"], "plant")
         blocks = [plant,
                   pid_block("pid_z", "r", "z", "theta_r", p["kp_z"], p["ki_z"], p["kd_z"], integrating("pid_z")),
-                  pid_block("pid_th", "theta_r", "theta", "F", p["kp_th"], 0.0, p["kd_th"], False)]
+                  pid_block("pid_th", "theta_r", "theta", "F", p["kp_th"], p["ki_th"], p["kd_th"],
+                            integrating("pid_th"))]
         inp = "r"
     elif study == "vtol" and output == "h":
         M = p["mc"] + 2 * p["mr"]
@@ -380,11 +382,12 @@ RESPONSES = {
     "satellite": ("phi", "ref.out", "satellite.phi", [1], "poles"),
     # None: tr = 2.2/wn of the loop's full PID placement (design_models)
     "mass": ("z", "ref.out", "mass.z", [1, 2], None),
-    "ballbeam": ("z", "ref.out", "ballbeam.z", [1, 2], 10.0),
+    # the 10-90 % rise of wn^2/(s^2 + 2 zeta wn s + wn^2), wn = 2.2/3 rad/s, zeta = 0.9 (3.91 s)
+    "ballbeam": ("z", "ref.out", "ballbeam.z", [1, 2], 3.9),
     "vtol-h": ("h", "h_ref.out", "vtol.h", [0], 8.0),
     "vtol-z": ("z", "z_ref.out", "vtol.z", [1, 2, 3], 8.0),
 }
-DESIGN_ZETA = {"arm": 0.707, "pendulum": 0.707, "satellite": 0.9, "mass": 0.7, "ballbeam": 0.707,
+DESIGN_ZETA = {"arm": 0.707, "pendulum": 0.707, "satellite": 0.9, "mass": 0.7, "ballbeam": 0.9,
                "vtol-h": 0.707, "vtol-z": 0.707}
 
 
@@ -494,7 +497,7 @@ FINAL = {
 
 @pytest.mark.parametrize("study", [pytest.param(s, marks=[pytest.mark.slow] if s in SLOW else []) for s in STUDIES])
 def test_zero_steady_state_error_with_uncertain_parameters(logs, study):
-    """As shipped (alpha = 0.2 except the ball and beam): every step settles onto its reference."""
+    """As shipped (alpha = 0.2): every step settles onto its reference."""
     log = logs(study, False)
     for ref_name, y_name in FINAL[study]:
         t, ref, y = log.t, signal(log, ref_name), signal(log, y_name)
@@ -505,10 +508,8 @@ def test_zero_steady_state_error_with_uncertain_parameters(logs, study):
         assert np.all(np.isfinite(y))
 
 
-def test_ballbeam_ships_without_uncertainty():
-    """The book's alpha = 0.2 makes this design diverge (see the diagram's description)."""
-    assert params("ballbeam")["alpha"] == 0.0
-    for study in ("arm", "pendulum", "satellite", "mass", "vtol"):
+def test_every_study_ships_with_the_books_uncertainty():
+    for study in STUDIES:
         assert params(study)["alpha"] == 0.2
 
 
@@ -518,11 +519,18 @@ ROBUST_BATCH = 20
 # tracking tolerance: at the end of every settled step |y - r| < 2 % of the step size
 ROBUST_TOLERANCE = 0.02
 ROBUST_XFAIL = {
-    "ballbeam": "infeasible with |F| <= 15 N for the seed-0 draws: holding z = 0.4 m needs "
-                "F = m1 g z/l + m2 g/2, 15.06 N for one draw (m1 0.385, m2 2.320, l 0.409) and "
-                "14.8-14.9 N for two more; the shipped design (alpha = 0) diverges for every draw",
 }
 ROBUST_SLOW = SLOW | {"pendulum"}
+
+
+def ballbeam_feasible(v: dict, p: dict) -> np.ndarray:
+    """Rows whose equilibrium force m1 g z/l + m2 g/2 at the highest reference is within F_max."""
+    z_top = p["ze"] + p["z_amplitude"]
+    return v["m1"] * v["g"] * z_top / v["l"] + v["m2"] * v["g"] / 2 < p["F_max"]
+
+
+# study -> rows that can physically hold every reference (the others need only stay finite)
+FEASIBLE = {"ballbeam": ballbeam_feasible}
 
 
 @pytest.mark.parametrize("study", [
@@ -539,6 +547,11 @@ def test_twenty_uncertain_draws_stay_stable_and_track(study):
     ports = sorted({tuple(n.split(".")) for pair in FINAL[study] for n in pair} | {tuple(effort.split("."))})
     result = simulate(diagram, record=ports, batch=ROBUST_BATCH)
     assert result.status == "ok", result.error
+    rows = np.ones(ROBUST_BATCH, dtype=bool)
+    if study in FEASIBLE:
+        plant = diagram.blocks[study]
+        rows = FEASIBLE[study](plant.values, params(study))
+        assert rows.sum() >= ROBUST_BATCH - 1  # seed 0: one draw needs 15.06 N at z = 0.4 m
     t = result.t
     u = result.signals[tuple(effort.split("."))].reshape(len(t), ROBUST_BATCH, -1)
     late = t > (until if until is not None else -1.0)
@@ -551,4 +564,4 @@ def test_twenty_uncertain_draws_stay_stable_and_track(study):
             start = float(ref[sl][0] if sl.start == 0 else ref[sl.start - 1])
             if start == target or t[sl][-1] - t[sl][0] < 1.0:
                 continue
-            assert np.all(np.abs(target - y[sl][-1]) < ROBUST_TOLERANCE * abs(target - start))
+            assert np.all(np.abs(target - y[sl][-1, rows]) < ROBUST_TOLERANCE * abs(target - start))
