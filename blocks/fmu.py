@@ -456,6 +456,12 @@ class FMU(DiscreteBlock):
         self._in_groups, self._in_map = self._make_groups(self._in_vars, split_discrete=self._me)
         self._out_groups, self._out_map = self._make_groups(self._out_vars, split_discrete=False)
         self._has_feedthrough = bool(self.feedthrough)
+        # the real outputs' positions in the output tuple and their port names, one per value
+        self._real_outputs = [i for i, (_, _, var) in enumerate(self._out_map) if var.type in _REAL_TYPES]
+        self._real_output_names = []
+        for i in self._real_outputs:
+            name = port_name(self._out_map[i][2].name)
+            self._real_output_names += [name] * self.out_width[name]
 
     def _make_groups(self, variables: list, split_discrete: bool):
         """One :class:`_Group` per FMI type (model exchange: discrete inputs apart).
@@ -763,13 +769,13 @@ class FMU(DiscreteBlock):
     def _read_outputs(self, t: float) -> None:
         for g in self._out_groups:
             self._call(g.get, g.get_name, t)
-        ys = []
-        for g, sl, var in self._out_map:
-            y = g.view[sl].astype(float).reshape(1, -1)
-            if var.type in _REAL_TYPES:
-                self._check_values("output", [port_name(var.name)] * y.size, y[0], t)
-            ys.append(y)
-        self._y = tuple(ys)
+        self._y = tuple(g.view[sl].astype(float).reshape(1, -1) for g, sl, _ in self._out_map)
+        if self._real_outputs:
+            values = np.concatenate([self._y[i][0] for i in self._real_outputs])
+            # one reduction in the common case (NaN and inf fail the comparison, even with
+            # an infinite limit); the full check then names the output
+            if not np.abs(values).max() < self.p["divergence_limit"]:
+                self._check_values("output", self._real_output_names, values, t)
 
     def _check_values(self, what: str, names: list[str], values: np.ndarray, t: float) -> None:
         """Stop the run as diverged if a value is non-finite or beyond ``divergence_limit``."""
