@@ -364,11 +364,16 @@ def _guarded(section: Section, lines: list[str], catch: bool) -> list[str]:
     return [f"if k % {section.m} == 0:", *("    " + line for line in lines)]
 
 
-def finite_check(signals: list[str]) -> str:
-    """An expression that is 0.0 when every signal is finite, NaN otherwise."""
-    # 0*x is 0 for every finite x and NaN for NaN or infinity: exact, and
-    # cannot overflow the way a plain sum of large finite values can.
-    return " + ".join(f"0.0*{s}" for s in signals) if signals else "0.0"
+def finite_check(signals: list[str]) -> list[str]:
+    """Lines that leave ``_c`` 0.0 when every signal is finite, NaN otherwise."""
+    if not signals:
+        return ["_c = 0.0"]
+    # The plain sum is one add per signal; it also turns NaN when finite values
+    # overflow it, so a NaN sum is confirmed term by term: 0*x is 0 for every
+    # finite x and NaN for NaN or infinity, exact and free of overflow.
+    return [f"_c = ({' + '.join(signals)}) * 0.0",
+            "if _c != 0.0:",
+            "    _c = " + " + ".join(f"0.0*{s}" for s in signals)]
 
 
 def compile_step(plan: Plan) -> CompiledStep:
@@ -405,7 +410,7 @@ def compile_step(plan: Plan) -> CompiledStep:
         *("        " + line for line in out_code),
         "        if rows is not None:",
         f"            rows.append({row})",
-        f"        _c = {finite_check(signals)}",
+        *("        " + line for line in finite_check(signals)),
         "        if _c != 0.0:",
         f"            st[:] = [{', '.join(persistent)}]",
         "            raise _NonFinite(k)",

@@ -155,3 +155,17 @@ def test_a_failing_block_is_named_like_the_interpreted_engine(tmp_path):
     assert str(compiled.error) == "block 'b' (boom_blocks:Boom) failed at t = 0.5 s (step 5): solver gave up"
     assert str(interpreted.error) == str(compiled.error)
     assert compiled.steps == interpreted.steps == 5
+
+
+@pytest.mark.parametrize("engine", ["compiled", "numba"])
+def test_large_finite_signals_whose_sum_overflows_are_not_non_finite(tmp_path, engine):
+    if engine == "numba":
+        pytest.importorskip("numba")
+    path = write(tmp_path, {
+        "blocks": {"big": {"type": "Constant", "params": {"value": 1.5e308}},
+                   "g": {"type": "Gain", "params": {"K": 1.0}}},
+        "connections": [["big.out", "g.in"]],
+    })
+    result = simulate(load(path), record=[("g", "out")], engine=engine)
+    assert result.status == "ok" and result.engine == engine
+    assert np.all(result.signals[("g", "out")] == 1.5e308)
