@@ -87,6 +87,8 @@ class CompiledStep:
     source: str
     function: Callable
     state: list[float]
+    #: The signal-buffer columns of each row :meth:`run` appends.
+    columns: np.ndarray
     fallback: list[str] = field(default_factory=list)
     #: Block ids in plan order (BlockFailed.index indexes this).
     blocks: list[str] = field(default_factory=list)
@@ -376,8 +378,11 @@ def finite_check(signals: list[str]) -> list[str]:
             "    _c = " + " + ".join(f"0.0*{s}" for s in signals)]
 
 
-def compile_step(plan: Plan) -> CompiledStep:
-    """Generate the step function of ``plan`` (batch 1) for the python backend."""
+def compile_step(plan: Plan, columns: np.ndarray | None = None) -> CompiledStep:
+    """Generate the step function of ``plan`` (batch 1) for the python backend.
+
+    Each step's row holds the signal-buffer ``columns`` (default all).
+    """
     if plan.batch != 1:
         raise ValueError("the compiled step runs one sample (batch 1)")
     d = plan.diagram
@@ -399,7 +404,8 @@ def compile_step(plan: Plan) -> CompiledStep:
     unpack = ", ".join(persistent) + ("," if len(persistent) == 1 else "")
     params = list(gen.params)
     param_values = gen.bind([float(v) for v in gen.start_values(gen.params, 1)[0]])
-    row = "(" + "".join(f"{s}, " for s in signals) + ")"
+    columns = np.arange(len(signals)) if columns is None else np.asarray(columns, dtype=int)
+    row = "(" + "".join(f"{signals[c]}, " for c in columns) + ")"
     body = [
         "def _chunk(k0, k1, st, rows):",
         f"    {unpack} = st",
@@ -423,5 +429,5 @@ def compile_step(plan: Plan) -> CompiledStep:
     namespace = dict(gen.globals)
     # The source is generated here from the blocks' emitted lines only (see the module doc).
     exec(compile(source, f"<compiled step of {d.name}>", "exec"), namespace)
-    return CompiledStep(plan, source, namespace["_chunk"], values, gen.fallback, gen.names,
+    return CompiledStep(plan, source, namespace["_chunk"], values, columns, gen.fallback, gen.names,
                         [(blk, m, table) for (blk, m), table in zip(gen.sources, tables)])

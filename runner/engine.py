@@ -180,7 +180,9 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
 
     Runs in chunks so the sink (log, recording) sees every step taken, also
     when a non-finite signal or Ctrl-C stops the run inside a chunk. A sink
-    with a ``rows(k0, R)`` method gets each chunk's rows at once.
+    with a ``rows(k0, R)`` method gets each chunk's rows at once, holding the
+    step's ``columns`` of the signal buffer (all of them unless the step was
+    compiled for fewer); a plain sink needs every column.
     """
     from runner.compile import CHUNK_STEPS, BlockFailed, NonFinite
 
@@ -198,8 +200,8 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
             else:
                 for i in range(len(R)):
                     sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
-            plan.S[0] = R[-1]
             rows.clear()
+        plan.S[0] = step.state[:plan.S.shape[1]]
 
     k = 0
     while k < n:
@@ -238,7 +240,7 @@ ENGINES = ("auto", "compiled", "numba", "interpreted")
 NUMBA_AUTO_STEPS = 500_000
 
 
-def choose_step(plan: Plan, engine: str):
+def choose_step(plan: Plan, engine: str, columns: np.ndarray | None = None):
     """The compiled step for ``plan``, or None to interpret.
 
     - ``compiled``: the python backend (:mod:`runner.compile`); blocks without
@@ -250,7 +252,8 @@ def choose_step(plan: Plan, engine: str):
       :data:`NUMBA_AUTO_STEPS` steps where it can run; a batch is interpreted.
     - ``interpreted``: never compiles.
 
-    ``compiled`` and ``numba`` run one sample (batch 1).
+    ``compiled`` and ``numba`` run one sample (batch 1). ``columns`` are the
+    signal-buffer columns the step's rows hold (default all).
     """
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
@@ -265,11 +268,11 @@ def choose_step(plan: Plan, engine: str):
 
         if engine == "numba" or installed():
             try:
-                return compile_numba(plan)
+                return compile_numba(plan, columns)
             except NotAvailable as exc:
                 if engine == "numba":
                     raise InputError(f"engine 'numba' cannot run diagram '{plan.diagram.name}': {exc}") from None
-    return compile_step(plan)
+    return compile_step(plan, columns)
 
 
 @dataclass
@@ -308,7 +311,8 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         rec = np.full((n, batch, len(rec_cols)), np.nan)
         # Before the log opens, so an engine that cannot run leaves no file; numba's
         # machine code is made (or loaded) at the first step, with the log open.
-        step = choose_step(plan, engine)
+        # without a log, the compiled rows need only the recorded columns
+        step = choose_step(plan, engine, rec_cols if log_path is None else None)
         log = _open_log(plan, log_path, metadata) if log_path is not None else None
         taken = 0
 
@@ -325,7 +329,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
                 nonlocal taken
                 taken = k0 + len(R)
                 if record:
-                    rec[k0:taken, 0, :] = R[:, rec_cols]
+                    rec[k0:taken, 0, :] = R if log is None else R[:, rec_cols]
                 if log is not None:
                     for i in range(len(R)):
                         log.append(k0 + i, (k0 + i) * diagram.Ts, R[i])
