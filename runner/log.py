@@ -363,6 +363,16 @@ class _MessageAppender:
         builder.num_messages += count
 
 
+def format_rows(spec: _FileSpec, rows: np.ndarray) -> list[bytes]:
+    """Each full row's messages: their JSON payloads in channel order, joined by newlines."""
+    if spec.columns is not None:
+        rows = rows[:, spec.columns]
+    finite = np.isfinite(rows).all(axis=1).tolist()
+    finite_fmt, text_fmt = spec.finite_fmt, spec.text_fmt
+    return [finite_fmt % tuple(row) if ok else text_fmt % tuple(map(_json_number, row))
+            for ok, row in zip(finite, rows.tolist())]
+
+
 class _McapFile:
     """One log file being written: formats buffered rows into messages, finalizes.
 
@@ -392,18 +402,14 @@ class _McapFile:
 
     def write_rows(self, times: np.ndarray, seqs: np.ndarray, rows: np.ndarray) -> None:
         """Steps with times ``times`` (s), sequence numbers ``seqs`` and full rows ``rows``."""
+        self.write_texts(times, seqs, format_rows(self._spec, rows))
+
+    def write_texts(self, times: np.ndarray, seqs: np.ndarray, texts: list[bytes]) -> None:
+        """Steps already formatted by :func:`format_rows`."""
         if len(times) == 0:
             return
-        spec = self._spec
-        if spec.columns is not None:
-            rows = rows[:, spec.columns]
-        finite = np.isfinite(rows).all(axis=1).tolist()
-        values = rows.tolist()
         log_times = (np.rint(times * 1e9).astype(np.int64) + START_NS).tolist()
         seq_list = seqs.tolist()
-        finite_fmt, text_fmt = spec.finite_fmt, spec.text_fmt
-        texts = (finite_fmt % tuple(row) if ok else text_fmt % tuple(map(_json_number, row))
-                 for ok, row in zip(finite, values))
         if self._appender is not None:
             self._appender.add(self._channel_ids, log_times, seq_list,
                                (text.split(b"\n") for text in texts))
@@ -456,7 +462,8 @@ def _default_start_method() -> str:
 def _writer_main(conn, spec: _FileSpec, inherited) -> None:
     """The writer process: rows in from ``conn``, the MCAP file out.
 
-    Messages in: ``("rows", times, seqs, rows)``, then one ``("finish", status, message,
+    Messages in: ``("rows", times, seqs, rows)`` or ``("texts", times, seqs, texts)``
+    (rows the simulation's process formatted itself), then one ``("finish", status, message,
     steps)``. Out: ``("ready",)`` once the file is started, ``("ack",)`` per rows message,
     ``("done",)`` after finishing, or ``("error", text)``. If the simulation's process
     goes away without finishing, the file stays a ``.part``, as a killed synchronous run
@@ -490,6 +497,9 @@ def _writer_main(conn, spec: _FileSpec, inherited) -> None:
             if message[0] == "rows":
                 out.write_rows(*message[1:])
                 conn.send(("ack",))
+            elif message[0] == "texts":
+                out.write_texts(*message[1:])
+                conn.send(("ack",))
             else:
                 done, out = out, None
                 done.finish(*message[1:])
@@ -514,6 +524,11 @@ class _WriterProcess:
     holds more than one chunk. Rows the process has not taken yet wait in ``pending``
     (up to ``_MAX_PENDING_BYTES``; beyond that :meth:`submit` waits). Every wait is for
     the pipe or the process's exit, at most ``_WRITER_TIMEOUT`` without an answer.
+
+    The work is shared by load: a chunk submitted while the process is still busy
+    with an earlier one is formatted here (:func:`format_rows`, about half of the
+    writing), so a fast simulation that would wait for the writer formats instead,
+    and a slow one, whose writer keeps up, hands over its rows unformatted.
     """
 
     def __init__(self, spec: _FileSpec, path: str, start_method: str):
@@ -541,6 +556,7 @@ class _WriterProcess:
         finally:
             child_conn.close()
         self.pid = self._process.pid
+        self._spec = spec
         self._ready = False
         self._busy = False
         self._done = False
@@ -549,8 +565,14 @@ class _WriterProcess:
 
     def submit(self, times: np.ndarray, seqs: np.ndarray, rows: np.ndarray) -> None:
         """Queue a chunk (the arrays are taken, not copied) and send what the process can take."""
-        self._pending.append(("rows", times, seqs, rows))
-        self._pending_bytes += times.nbytes + seqs.nbytes + rows.nbytes
+        self._receive(0.0)
+        if self._busy or self._pending:
+            texts = format_rows(self._spec, rows)
+            item = ("texts", times, seqs, texts), times.nbytes + seqs.nbytes + sum(map(len, texts))
+        else:
+            item = ("rows", times, seqs, rows), times.nbytes + seqs.nbytes + rows.nbytes
+        self._pending.append(item)
+        self._pending_bytes += item[1]
         self._advance(lambda: self._pending_bytes <= _MAX_PENDING_BYTES)
 
     def answered_while_chunks_wait(self) -> bool:
@@ -585,9 +607,9 @@ class _WriterProcess:
         deadline = time.monotonic() + _WRITER_TIMEOUT
         while True:
             if self._ready and not self._busy and self._pending:
-                item = self._pending.popleft()
-                self._pending_bytes -= item[1].nbytes + item[2].nbytes + item[3].nbytes
-                self._send(item)
+                message, size = self._pending.popleft()
+                self._pending_bytes -= size
+                self._send(message)
                 self._busy = True
             if done():
                 return
