@@ -159,6 +159,10 @@ def coerce_param(name: str, spec: Param, value: Any) -> Any:
 
 
 def _describe(value: Any) -> str:
+    """A value for an error message: its short repr, or its type for other objects (a TransferFunction)."""
+    if not isinstance(value, (str, bytes, int, float, complex, list, tuple, dict, np.ndarray, np.generic)) \
+            and value is not None:
+        return f"a {type(value).__name__}"
     text = repr(value)
     return text if len(text) <= 40 else text[:37] + "..."
 

@@ -106,7 +106,8 @@ class CompiledStep:
         """
         Ts = self.plan.Ts
         for blk, m, table in self.sources:
-            table[:] = [source_row(blk, k * Ts)[0] if k % m == 0 else None for k in range(k0, k1)]
+            # Python floats: numpy scalars would be slower and warn on inf * 0
+            table[:] = [source_row(blk, k * Ts)[0].tolist() if k % m == 0 else None for k in range(k0, k1)]
         self.function(k0, k1, self.state, rows)
 
 

@@ -64,7 +64,12 @@ def _user_block(type_name: str, allowed: bool, search_dir: Path | None) -> type[
         module = importlib.import_module(module_name)
     except Exception as exc:  # any import failure of user code is the user's input error
         raise UnknownBlockType(f"cannot import user block module '{module_name}': {exc}") from None
-    cls = getattr(module, class_name, None)
+    if not hasattr(module, class_name):
+        blocks = [name for name, obj in vars(module).items() if inspect.isclass(obj) and issubclass(obj, Block)]
+        close = difflib.get_close_matches(class_name, blocks, n=2)
+        hint = f" (did you mean {' or '.join(map(repr, close))}?)" if close else ""
+        raise UnknownBlockType(f"module '{module_name}' has no class '{class_name}'{hint}")
+    cls = getattr(module, class_name)
     if not (inspect.isclass(cls) and issubclass(cls, Block)):
         raise UnknownBlockType(
             f"'{type_name}' is not a block class (a subclass of blocks.base.Block)")

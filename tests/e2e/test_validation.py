@@ -147,10 +147,8 @@ CASES = [
      ["$.parameters.a: parameter cycle: a -> b -> c -> a"]),
     ("parameter-evaluation-error", variant(("parameters.kp", "1/0")), [],
      ["$.parameters.kp: parameter 'kp': cannot evaluate '1/0' (col 1): ZeroDivisionError: division by zero"]),
-    # Today the message quotes a truncated multi-line repr: "got TransferFunction( array([2]), array([...".
     ("parameter-not-numeric", variant(("parameters.kp", "lpf(2)")), [],
-     ["$.blocks.C.params.K: block 'C' (Gain): parameter 'K': must be numeric, got a TransferFunction"],
-     pytest.mark.xfail(strict=True, reason="blocks.base.coerce_param describes objects by a truncated repr")),
+     ["$.blocks.C.params.K: block 'C' (Gain): parameter 'K': must be numeric, got a TransferFunction"]),
     ("two-independent-bad-parameters",
      variant(("parameters.a", "sqr(2)"), ("parameters.b", "a*2"), ("parameters.c", "undefined_x + 1"),
              ("parameters.kp", "b")), [],
@@ -319,7 +317,6 @@ def test_user_block_parameter_error_names_the_block(tmp_path):
         f"error: {path}: $.blocks.f.params.tau: block 'f' (my_blocks:Smoother): parameter 'tau' must be > 0, got -1"]
 
 
-@pytest.mark.xfail(strict=True, reason="runner.registry._user_block says 'is not a block class' for a missing class")
 def test_user_block_missing_class_is_named(tmp_path):
     (tmp_path / "my_blocks.py").write_text(doc_block("user-block-example: my_blocks.py"), encoding="utf-8")
     path = write_diagram(tmp_path, variant(("blocks.C", {"type": "my_blocks:Smoothr"})))
