@@ -111,6 +111,14 @@ class CompiledStep:
         self.function(k0, k1, self.state, rows)
 
 
+def literal(value: float) -> str:
+    """A float literal that reads back as exactly ``value``."""
+    value = float(value)
+    if math.isfinite(value):
+        return repr(value)
+    return "_nan" if math.isnan(value) else ("_inf" if value > 0 else "(-_inf)")
+
+
 class Emitter:
     """What a block's ``emit(g)`` writes its code through.
 
@@ -160,13 +168,12 @@ class Emitter:
         """
         return self._gen.bind(obj)
 
-    @staticmethod
-    def const(value: float) -> str:
-        """A float literal that reads back as exactly ``value``."""
-        value = float(value)
-        if math.isfinite(value):
-            return repr(value)
-        return "_nan" if math.isnan(value) else ("_inf" if value > 0 else "(-_inf)")
+    def const(self, value: float) -> str:
+        """A constant: a float literal that reads back as exactly ``value``, or, when the
+        generator holds constants as parameters (the numba backend), a :meth:`param`."""
+        if self._gen.constants_as_params:
+            return self.param(float(value))
+        return literal(value)
 
     def output(self, line: str) -> None:
         self.output_lines.append(line)
@@ -256,10 +263,13 @@ class Generator:
     """The names and start values of one compiled step, and its blocks' sections.
 
     ``states`` and ``params`` map a float's name to its start value, a float
-    or one value per batch row.
+    or one value per batch row. With ``constants_as_params``, every constant a
+    block emits is a parameter too, so the generated source depends on the
+    diagram's structure only, not on its numbers.
     """
 
-    def __init__(self):
+    def __init__(self, constants_as_params: bool = False):
+        self.constants_as_params = constants_as_params
         self.states: dict[str, Any] = {}
         self.params: dict[str, Any] = {}
         self.globals: dict[str, Any] = {"math": math, "_nan": math.nan, "_inf": math.inf, "_NonFinite": NonFinite,
@@ -323,14 +333,14 @@ def _fallback(e: Emitter, blk: Block) -> None:
         e.update(f"{upd}(t, {args})")
 
 
-def generate(plan: Plan) -> Generator:
+def generate(plan: Plan, constants_as_params: bool = False) -> Generator:
     """Every block's section of the compiled step of ``plan``, in schedule order.
 
     Blocks are used, not copied: their current state is the compiled run's
     initial state.
     """
     d = plan.diagram
-    gen = Generator()
+    gen = Generator(constants_as_params)
     signal = {port: [f"s{a + j}" for j in range(w)] for port, (a, w) in plan.offsets.items()}
     gen.signals = [f"s{i}" for i in range(plan.S.shape[1])]
     for index, (blk, m, _, _) in enumerate(plan.outputs):
@@ -411,7 +421,7 @@ def compile_step(plan: Plan, columns: np.ndarray | None = None) -> CompiledStep:
         "def _chunk(k0, k1, st, rows):",
         f"    {unpack} = st",
         *([f"    {', '.join(params)}, = {param_values}"] if params else []),
-        f"    Ts = {Emitter.const(d.Ts)}",
+        f"    Ts = {literal(d.Ts)}",
         "    for k in range(k0, k1):",
         "        t = k * Ts",
         *("        " + line for line in out_code),

@@ -118,6 +118,10 @@ def load(path: str | Path, *, overrides: dict[str, Any] | None = None, t_final: 
                    block_overrides or {}).build(t_final, seed)
 
 
+#: Diagram texts that passed the schema check in this process.
+_SCHEMA_VALID: set[str] = set()
+
+
 class _Loader:
     def __init__(self, file: str, path: Path, text: str, doc: Any, overrides: dict[str, Any], allow_user: bool,
                  block_overrides: dict[tuple[str, str], Any]):
@@ -177,9 +181,15 @@ class _Loader:
     def check_schema(self) -> None:
         from jsonschema import Draft202012Validator
 
+        # The check depends on the text only; a sweep loads one text once per sample.
+        if self.text in _SCHEMA_VALID:
+            return
         validator = Draft202012Validator(schema())
-        for err in sorted(validator.iter_errors(self.doc), key=lambda e: list(map(str, e.absolute_path))):
+        errors = sorted(validator.iter_errors(self.doc), key=lambda e: list(map(str, e.absolute_path)))
+        for err in errors:
             self.problem(err.json_path, _schema_message(err))
+        if not errors:
+            _SCHEMA_VALID.add(self.text)
 
     def resolve_parameters(self) -> dict[str, Any]:
         from runner.expr import ParameterError, resolve_parameters

@@ -23,9 +23,10 @@ ran in: a sweep's sample re-runs alone bit for bit.
 Compiling takes a second or more, so the source is written once to
 ``<cache>/compiled/step_<hash>.py`` (``<cache>`` as in
 :func:`blocks.fmu_archive.cache_root`) and compiled with numba's on-disk
-cache: the next run of the same structure loads machine code. The plants'
-constants are parameters, not literals, so every draw of alpha shares one
-compiled function.
+cache: the next run of the same structure loads machine code. Every constant
+is a parameter, not a literal (:class:`runner.compile.Generator`'s
+``constants_as_params``), so other gains, other draws of alpha and other
+samples of a sweep share one compiled function.
 """
 
 from __future__ import annotations
@@ -42,7 +43,7 @@ from typing import Callable
 import numpy as np
 
 from blocks.base import Block
-from runner.compile import Emitter, Generator, NonFinite, finite_check, generate, source_row
+from runner.compile import Generator, NonFinite, finite_check, generate, literal, source_row
 from runner.engine import Plan
 
 #: Steps per call of the batched function (a chunk of tabulated sources is this long).
@@ -116,28 +117,41 @@ class NumbaStep:
             raise NonFinite(bad)
 
 
-def compile_numba(plan: Plan, every: np.ndarray | None = None, strided: np.ndarray | None = None,
+def compile_numba(plan: Plan | list[Plan], every: np.ndarray | None = None, strided: np.ndarray | None = None,
                   stride: int = 1) -> NumbaStep:
     """Compile ``plan`` (any batch) with numba; raise NotAvailable if it cannot run there.
 
-    ``every`` defaults to all signal columns, ``strided`` to none.
+    ``every`` defaults to all signal columns, ``strided`` to none. A list of
+    plans of one structure (the same diagram with other numbers, e.g. a
+    sweep's samples) runs as one batch, their rows stacked in order: the
+    generated source holds no numbers, so they share it, each row with its own
+    constants. Tabulated sources (noise, tables) need a single plan.
     """
     if not installed():
         raise NotAvailable("numba is not installed (pip install numba)")
-    gen = generate(plan)
+    plans = [plan] if isinstance(plan, Plan) else list(plan)
+    gens = [generate(p, constants_as_params=True) for p in plans]
+    gen = gens[0]
     if gen.fallback:
         raise NotAvailable("blocks without a compiled form: " + ", ".join(gen.fallback))
     if gen.bound:
         raise NotAvailable("a block's compiled code calls Python objects")
-    width = plan.S.shape[1]
+    width = plans[0].S.shape[1]
     every = np.arange(width) if every is None else np.asarray(every, dtype=int)
     strided = np.zeros(0, dtype=int) if strided is None else np.asarray(strided, dtype=int)
-    function = _load(source := _source(plan, gen, every, strided, stride))
-    B = plan.batch
-    ST = np.concatenate([plan.S, gen.start_values(gen.states, B)], axis=1)
-    P = gen.start_values(gen.params, B)
-    return NumbaStep(plan, source, function, ST, P, np.full(B, -1, dtype=np.int64), every, strided, stride,
-                     gen.names, gen.sources)
+    source = _source(plans[0], gen, every, strided, stride)
+    if len(plans) > 1:
+        if gen.sources:
+            raise NotAvailable("several diagrams with tabulated sources (noise, tables) cannot share a batch")
+        if any(g.fallback or g.bound or _source(p, g, every, strided, stride) != source
+               for p, g in zip(plans[1:], gens[1:])):
+            raise NotAvailable("the diagrams differ in structure")
+    function = _load(source)
+    ST = np.concatenate([np.concatenate([p.S, g.start_values(g.states, p.batch)], axis=1)
+                         for p, g in zip(plans, gens)])
+    P = np.concatenate([g.start_values(g.params, p.batch) for p, g in zip(plans, gens)])
+    return NumbaStep(plans[0], source, function, ST, P, np.full(len(ST), -1, dtype=np.int64), every, strided,
+                     stride, gen.names, gen.sources)
 
 
 def _source(plan: Plan, gen: Generator, every: np.ndarray, strided: np.ndarray, stride: int) -> str:
@@ -163,7 +177,7 @@ def _source(plan: Plan, gen: Generator, every: np.ndarray, strided: np.ndarray, 
     args = "k0, k1, kR, ST, P, BAD, R" + (", Q" if len(strided) else "") + "".join(", " + t for t in tables)
     body = [
         f"def _run({args}):",
-        f"    Ts = {Emitter.const(d.Ts)}",
+        f"    Ts = {literal(d.Ts)}",
         "    for r in range(ST.shape[0]):",
         "        if BAD[r] >= 0:",
         "            continue",

@@ -56,12 +56,17 @@ sample and step plus 140 us per step). ``engine`` (``SweepSpec.engine``,
 ``runner sweep --engine``) chooses: ``auto`` (that rule), ``numba`` (an error
 if it cannot), ``interpreted`` (numpy batches, compiled single samples never).
 A continuous variable (uniform, normal) makes every
-sample its own group: one diagram load (~30 ms for the flagship) and one
-batch-1 run per sample, correct but N single runs: a group of one sample runs
-the python compiled step (:mod:`runner.compile`, about 7x the batch-1 interpreted
-engine on the flagship; blocks without a compiled form run their own methods
-inside it), since its gains are literals in the generated code and numba would
-compile every sample anew; the ``engine`` column says which engine ran a sample. A diagram with an ``FMU`` block
+sample its own group (its own diagram load, about 4 ms for the flagship, and
+its own seed). On numba the groups of a chunk still run as one batch
+(:func:`_run_merged`): the numba backend's generated code holds no numbers,
+so diagrams of one structure share it, each row with its own constants (1000
+flagship samples with a varied gain take about 9 s, mostly the loads). Where
+that cannot be (numba missing, noise or table sources, diagrams whose
+structure differs, ``--engine interpreted``) each group runs alone: a group of
+one sample on the python compiled step (:mod:`runner.compile`; blocks without
+a compiled form run their own methods inside it). The ``engine`` column says
+which engine ran a sample; the numbers do not depend on it beyond rounding
+(numba and the compiled step agree bit for bit). A diagram with an ``FMU`` block
 cannot batch at all (an FMU instance holds one state): each sample runs with
 batch 1, interpreted, and its own group seed, on one FMU instance per
 process, reset between samples with :meth:`blocks.fmu.FMU.reset` (a new
@@ -673,9 +678,16 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
     rows: list[dict[str, Any]] = [{} for _ in task.samples]
     bands = np.full((task.band_points, len(task.samples), task.band_width), np.nan)
     traces: dict[int, np.ndarray] = {}
-    for g, positions in enumerate(_groups(task)):
-        for i, row in zip(positions, _run_group(task, g, positions, bands, traces)):
-            rows[i] = row
+    groups = _groups(task)
+    merged = None
+    if task.batchable and task.engine != "interpreted" and len(groups) > 1:
+        merged = _run_merged(task, groups, bands, traces)
+    if merged is not None:
+        rows = [merged[i] for i in range(len(task.samples))]
+    else:
+        for g, positions in enumerate(groups):
+            for i, row in zip(positions, _run_group(task, g, positions, bands, traces)):
+                rows[i] = row
     return ChunkResult(task.chunk, rows, bands, traces)
 
 
@@ -739,23 +751,92 @@ def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
     if not live:
         plan.finalize()
     engine = "interpreted" if step is None else step.engine
-    t = np.arange(plan.n_steps + 1) * diagram.Ts
     column_ports = _column_ports(plan)
-    for r, (i, row) in enumerate(zip(positions, rows)):
-        row["engine"] = engine
-        for b, name in task.plant_columns:
-            row[f"{b}.{name}"] = float(diagram.blocks[b].values[name][r])
-        if rec.bad_step[r] >= 0:
-            port = column_ports[rec.bad_col[r]]
-            t_bad = rec.bad_step[r] * diagram.Ts
-            row.update(met_spec=False, status="non-finite",
-                       failures=f"non-finite value in '{port[0]}.{port[1]}' at t = {t_bad:.6g} s")
-        else:
-            metrics, failures = _response_row(diagram, t, rec.resp, response_ports, r)
-            row.update(metrics)
-            row.update(met_spec=not failures, status="ok", failures="; ".join(failures))
+    for r, row in enumerate(rows):
+        _row_result(task, row, engine, diagram, r, rec, r, response_ports, column_ports)
     for j, r in enumerate(trace_rows):
         traces[task.samples[positions[r]]] = rec.trace[:, j]
+    return rows
+
+
+def _row_result(task: ChunkTask, row: dict[str, Any], engine: str, diagram: Diagram, plant_row: int,
+                rec: _Recorder, r: int, response_ports: list[Port], column_ports: list[Port]) -> None:
+    """Fill a sample's table row from recorder row ``r``; its plant is row ``plant_row`` of ``diagram``."""
+    row["engine"] = engine
+    for b, name in task.plant_columns:
+        row[f"{b}.{name}"] = float(diagram.blocks[b].values[name][plant_row])
+    if rec.bad_step[r] >= 0:
+        port = column_ports[rec.bad_col[r]]
+        t_bad = rec.bad_step[r] * diagram.Ts
+        row.update(met_spec=False, status="non-finite",
+                   failures=f"non-finite value in '{port[0]}.{port[1]}' at t = {t_bad:.6g} s")
+    else:
+        t = np.arange(diagram.n_steps + 1) * diagram.Ts
+        metrics, failures = _response_row(diagram, t, rec.resp, response_ports, r)
+        row.update(metrics)
+        row.update(met_spec=not failures, status="ok", failures="; ".join(failures))
+
+
+def _run_merged(task: ChunkTask, groups: list[list[int]], bands: np.ndarray,
+                traces: dict[int, np.ndarray]) -> dict[int, dict[str, Any]] | None:
+    """Every group of the chunk in one numba batch, each group's diagram its own rows.
+
+    The groups keep their seeds and draws (group ``g`` is loaded with its seed
+    at its batch size, as :func:`_run_group` does), so the numbers equal the
+    group-by-group run's. Returns the rows by chunk position, or None where one
+    batch cannot hold them (numba missing, diagrams of different structure,
+    noise or table sources, a group that does not load): the caller then runs
+    group by group.
+    """
+    from types import SimpleNamespace
+
+    from runner.engine import compile_plan
+    from runner.numba_step import NotAvailable, compile_numba, installed
+
+    if not installed():
+        return None
+    seeds = [run_seed(task.sweep_seed, task.chunk, g) for g in range(len(groups))]
+    try:
+        diagrams = [_load_group(task, dict(zip(task.names, task.values[positions[0]])), seed)
+                    for positions, seed in zip(groups, seeds)]
+    except DiagramError:
+        return None
+    plans = []
+    try:
+        with np.errstate(all="ignore"):
+            plans = [compile_plan(d, len(positions)) for d, positions in zip(diagrams, groups)]
+            if any(p.offsets != plans[0].offsets for p in plans):
+                return None
+            order = [i for positions in groups for i in positions]
+            response_ports = _response_ports(diagrams[0])
+            trace_rows = [r for r, i in enumerate(order) if task.samples[i] in task.trace]
+            stacked = SimpleNamespace(n_steps=plans[0].n_steps, batch=len(order), columns=plans[0].columns)
+            rec = _Recorder(stacked, response_ports, list(diagrams[0].log), task.band_stride, trace_rows, bands,
+                            order)
+            if len(rec.band_cols) != task.band_width:
+                return None
+            every = rec.resp_cols if rec.trace is None else np.concatenate([rec.resp_cols, rec.band_cols])
+            try:
+                step = compile_numba(plans, every, rec.band_cols, rec.stride)
+            except NotAvailable:
+                return None
+            rec.run_numba(step)
+    except DiagramError:
+        return None
+    finally:
+        for p in plans:
+            p.finalize()
+    column_ports = _column_ports(plans[0])
+    rows: dict[int, dict[str, Any]] = {}
+    r = 0
+    for g, (positions, seed, diagram) in enumerate(zip(groups, seeds, diagrams)):
+        for j, i in enumerate(positions):
+            row = rows[i] = {"sample": task.samples[i], "chunk": task.chunk, "seed": seed, "row": j,
+                             "engine": None, **dict(zip(task.names, task.values[i]))}
+            _row_result(task, row, step.engine, diagram, j, rec, r, response_ports, column_ports)
+            r += 1
+    for j, r in enumerate(trace_rows):
+        traces[task.samples[order[r]]] = rec.trace[:, j]
     return rows
 
 

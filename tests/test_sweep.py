@@ -307,12 +307,30 @@ def test_the_table_round_trips_exactly(tmp_path):
     assert table == result.rows
 
 
-def test_continuous_values_are_one_group_each_run_by_the_compiled_step_and_a_batch_on_numba(tmp_path):
+def test_continuous_values_are_one_group_each_run_together_on_numba(tmp_path):
+    """Each sample its own group (seed, diagram), all of a chunk in one numba batch; the same numbers one by one."""
+    pytest.importorskip("numba")
     path = loop(tmp_path, t_final=1.0)
-    result = run_sweep(SweepSpec(str(path), samples=5, seed=3, vary=(parse_vary("kp=normal(20,2)"),)))
+    spec = dict(samples=5, seed=3, alpha=0.2, vary=(parse_vary("kp=normal(20,2)"),))
+    result = run_sweep(SweepSpec(str(path), **spec), trace=range(5))
     assert [row["row"] for row in result.rows] == [0] * 5
     assert len({row["seed"] for row in result.rows}) == 5
-    assert {row["engine"] for row in result.rows} == {"compiled"}
+    assert {row["engine"] for row in result.rows} == {"numba"}
+    # chunks of one sample: one group each, run alone on the python compiled step
+    alone = run_sweep(SweepSpec(str(path), **spec, batch_size=1), trace=range(5))
+    assert {row["engine"] for row in alone.rows} == {"compiled"}
+    for i, (a, b) in enumerate(zip(result.rows, alone.rows)):
+        assert a["kp"] == b["kp"]
+        if a["seed"] == b["seed"]:  # the same sample: numba in a batch and CPython alone agree bit for bit
+            assert a["plant.m"] == b["plant.m"]
+            np.testing.assert_array_equal(result.traces[i], alone.traces[i])
+    interpreted = run_sweep(SweepSpec(str(path), **spec, engine="interpreted"), trace=range(5))
+    assert {row["engine"] for row in interpreted.rows} == {"interpreted"}
+    for a, b in zip(result.rows, interpreted.rows):
+        assert a["kp"] == b["kp"] and a["plant.m"] == b["plant.m"] and a["seed"] == b["seed"]
+        assert a["z.ss_error"] == pytest.approx(b["z.ss_error"], rel=1e-9, abs=1e-12)
+    for i in range(5):
+        np.testing.assert_allclose(result.traces[i], interpreted.traces[i], rtol=0, atol=1e-12)
     batched = run_sweep(SweepSpec(str(path), samples=5, seed=3, alpha=0.1))
     assert {row["engine"] for row in batched.rows} == {"numba"}
 
@@ -335,10 +353,13 @@ def test_rerun_command_reproduces_the_sample_exactly(tmp_path, capsys):
     spec = SweepSpec(str(path), samples=10, seed=8, alpha=0.3, batch_size=6,
                      vary=(parse_vary("kp=list(10,20)"),), set_items=("amp=2",))
     result = run_sweep(spec, trace=range(10))
-    single = run_sweep(SweepSpec(str(path), samples=3, seed=8, alpha=0.3, vary=(parse_vary("kp=uniform(10,20)"),)),
-                       trace=[1])
+    single = run_sweep(SweepSpec(str(path), samples=3, seed=8, alpha=0.3, vary=(parse_vary("kp=uniform(10,20)"),),
+                                 batch_size=1), trace=[1])
     assert single.rows[1]["engine"] == "compiled"
-    for result, i in ((result, result.worst), (result, 7), (single, 1)):
+    merged = run_sweep(SweepSpec(str(path), samples=3, seed=8, alpha=0.3, vary=(parse_vary("kp=uniform(10,20)"),)),
+                       trace=[2])
+    assert merged.rows[2]["engine"] == "numba"
+    for result, i in ((result, result.worst), (result, 7), (single, 1), (merged, 2)):
         argv = rerun_command(result, i)
         assert argv[:3] == ["runner", "run", str(path)]
         out = tmp_path / f"rerun{i}.mcap"
