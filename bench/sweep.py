@@ -7,7 +7,8 @@ Rows: ``runner sweep`` of ``satellite_loopshape`` (``--alpha``, every sample
 its own plant) in-process with the default chunks (1000) and with chunks of
 500 and 250 (on the numba backend where numba is installed; the first row
 includes numba's compile or cache load), the default chunks on numpy's batch
-dimension (``--engine interpreted``), and on a local Dask cluster of ``--workers`` processes (one
+dimension (``--engine interpreted``), with a continuously varied design
+parameter on top (every sample its own diagram), and on a local Dask cluster of ``--workers`` processes (one
 chunk per worker; the time includes starting the cluster and importing the
 runtime in each worker). Each time covers the sweep and writing its outputs
 (table, bands, summary), not Python's start. The sequential baseline is
@@ -58,7 +59,7 @@ def measure(samples: int = 1000, t_final: float = 200.0, alpha: float = 0.2, wor
     from flagship import hand_loop
 
     from runner.diagram import load
-    from runner.sweep import DEFAULT_BATCH_SIZE, SweepSpec
+    from runner.sweep import DEFAULT_BATCH_SIZE, SweepSpec, parse_vary
 
     diagram = load(FLAGSHIP, t_final=t_final)
     # the hand loop reads python-control's coefficient layout (G.num[0][0])
@@ -77,6 +78,8 @@ def measure(samples: int = 1000, t_final: float = 200.0, alpha: float = 0.2, wor
         ("in-process, chunks of 250", SweepSpec(**base, batch_size=250), None),
         (f"in-process, numpy batches of {DEFAULT_BATCH_SIZE} (--engine interpreted)",
          SweepSpec(**base, engine="interpreted"), None),
+        ("in-process, also --vary tr_th=uniform(0.8,1.2) (a diagram per sample)",
+         SweepSpec(**base, vary=(parse_vary("tr_th=uniform(0.8,1.2)"),)), None),
         (f"{workers} local Dask workers, chunks of {-(-samples // workers)}",
          SweepSpec(**base, batch_size=-(-samples // workers)), workers),
     ]
@@ -117,10 +120,10 @@ def main() -> int:
           f"{res['sequential_hand_loop_seconds_extrapolated']:.0f} s (extrapolated)")
     print(f"load average at the start: {res['load_average_1min']:.2f} (wall times include other processes' use "
           "of the cores; CPU times do not)")
-    print(f"{'variant':58s} {'wall s':>8s} {'ms/sample':>10s} {'x sequential':>13s} {'CPU s':>8s} {'x (CPU)':>8s}")
+    print(f"{'variant':70s} {'wall s':>8s} {'ms/sample':>10s} {'x sequential':>13s} {'CPU s':>8s} {'x (CPU)':>8s}")
     for name, row in res["rows"].items():
         cpu_ratio = row["cpu_speedup_vs_sequential_hand_loop"]
-        print(f"{name:58s} {row['seconds']:8.2f} {row['ms_per_sample']:10.2f} "
+        print(f"{name:70s} {row['seconds']:8.2f} {row['ms_per_sample']:10.2f} "
               f"{row['speedup_vs_sequential_hand_loop']:13.1f} {row['cpu_seconds_this_process']:8.2f} "
               f"{'-' if cpu_ratio is None else f'{cpu_ratio:.1f}':>8s}")
     out = Path(args.json)
