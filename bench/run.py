@@ -536,20 +536,41 @@ def scaling(horizons: tuple[float, float], t_chain: float, tmp: Path, repeat: in
             short, long_ = best[(label, horizons[0])], best[(label, horizons[1])]
             out["steps_10x"][label] = {"seconds_short": short, "seconds_long": long_, "time_ratio": long_ / short,
                                        "step_ratio": steps[1] / steps[0]}
+    # the same from the long horizon on, where the per-run cost (compiling, starting the
+    # log's writer process) no longer weighs on the shorter run
+    long_horizons = (horizons[1], 10 * horizons[1])
+    long_rows = {k: v for k, v in rows.items() if k.startswith("engine default")}
+    runs = {(label, h): timed_simulate(FLAGSHIP, h, engine, log)
+            for label, (engine, log) in long_rows.items() for h in long_horizons}
+    try:
+        best = alternating(runs, 2)
+    except Exception as exc:
+        out["steps_10x_long"] = {"skipped": f"failed: {type(exc).__name__}: {exc}"}
+    else:
+        n_long = [int(round(h / Ts)) + 1 for h in long_horizons]
+        out["steps_10x_long"] = {label: {"seconds_short": best[(label, long_horizons[0])],
+                                         "seconds_long": best[(label, long_horizons[1])],
+                                         "time_ratio": best[(label, long_horizons[1])] / best[(label, long_horizons[0])],
+                                         "step_ratio": n_long[1] / n_long[0], "horizons_s": list(long_horizons)}
+                                 for label in long_rows}
     paths = {}
-    for n in (10, 100):
+    for n in (10, 100, 1000):
         paths[n] = tmp / f"chain_{n}.json"
         paths[n].write_text(json.dumps(chain_diagram(n, t_chain)))
     chain_steps = int(round(t_chain / 0.01)) + 1
-    for label, engine in (("engine default, no log", None), ("engine interpreted, no log", "interpreted")):
-        runs = {n: timed_simulate(path, None, engine) for n, path in paths.items()}
+    # 1000 blocks only on the default engine (the interpreted one takes about 3 ms a step there)
+    for label, engine, sizes in (("engine default, no log", None, (10, 100, 1000)),
+                                 ("engine interpreted, no log", "interpreted", (10, 100))):
+        runs = {n: timed_simulate(paths[n], None, engine) for n in sizes}
         try:
             best = alternating(runs, repeat)
         except Exception as exc:
             out["chain"][label] = {"skipped": f"failed: {type(exc).__name__}: {exc}"}
             continue
-        per = {n: {"us_per_step": best[n] / chain_steps * 1e6, "engine": runs[n].engine} for n in paths}
+        per = {n: {"us_per_step": best[n] / chain_steps * 1e6, "engine": runs[n].engine} for n in sizes}
         per["ratio_100_vs_10"] = per[100]["us_per_step"] / per[10]["us_per_step"]
+        if 1000 in per:
+            per["ratio_1000_vs_100"] = per[1000]["us_per_step"] / per[100]["us_per_step"]
         out["chain"][label] = per
     return out
 
@@ -659,18 +680,31 @@ def print_sections(res: dict) -> None:
     print(f"\nscaling, 10x the steps (total time ratio, best of {sc['repeat']} in turns; linear = 10):")
     if "skipped" in sc["steps_10x"]:
         print(f"  skipped: {sc['steps_10x']['skipped']}")
-    for label, row in sc["steps_10x"].items():
-        if label == "skipped":
-            continue
-        print(f"  {label:34s} {row['seconds_short']:.3f} s -> {row['seconds_long']:.3f} s: "
-              f"x {row['time_ratio']:.2f} (steps x {row['step_ratio']:.2f})")
-    print(f"scaling, chain of 100 blocks vs 10 (per-step cost ratio, best of {sc['repeat']} in turns; linear = 10):")
+    for key in ("steps_10x", "steps_10x_long"):
+        rows = sc.get(key, {})
+        if key == "steps_10x_long" and rows:
+            first = next((r for r in rows.values() if "horizons_s" in r), None)
+            if first is not None:
+                print(f"  from the long horizon, {first['horizons_s'][0]:g} s -> {first['horizons_s'][1]:g} s "
+                      "(best of 2):")
+        for label, row in rows.items():
+            if label == "skipped":
+                print(f"  skipped: {row}")
+                continue
+            print(f"  {label:34s} {row['seconds_short']:.3f} s -> {row['seconds_long']:.3f} s: "
+                  f"x {row['time_ratio']:.2f} (steps x {row['step_ratio']:.2f})")
+    print(f"scaling, chain of 10, 100, 1000 blocks (per-step cost ratio, best of {sc['repeat']} in turns; "
+          "linear = 10):")
     for label, per in sc["chain"].items():
         if "skipped" in per:
             print(f"  {label:34s} skipped: {per['skipped']}")
             continue
-        print(f"  {label:34s} 10 blocks {per[10]['us_per_step']:.2f} us/step, 100 blocks "
-              f"{per[100]['us_per_step']:.2f} us/step: x {per['ratio_100_vs_10']:.2f}  "
+        sizes = [n for n in (10, 100, 1000) if n in per]
+        costs = " / ".join(f"{per[n]['us_per_step']:.2f}" for n in sizes)
+        ratios = f"100 vs 10 x {per['ratio_100_vs_10']:.2f}"
+        if "ratio_1000_vs_100" in per:
+            ratios += f", 1000 vs 100 x {per['ratio_1000_vs_100']:.2f}"
+        print(f"  {label:34s} {' / '.join(map(str, sizes))} blocks {costs} us/step: {ratios}  "
               f"(engine={per[100]['engine']})")
 
 
