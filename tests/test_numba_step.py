@@ -134,3 +134,20 @@ def test_runner_run_on_numba_writes_the_same_log_and_caches_machine_code(tmp_pat
     compiled = tmp_path / "cache" / "compiled"
     assert len(list(compiled.glob("step_*.py"))) == 1
     assert list((compiled / "__pycache__").glob("*.nbi")) and list((compiled / "__pycache__").glob("*.nbc"))
+
+
+def test_auto_turns_to_numba_for_long_runs(tmp_path):
+    from runner.engine import NUMBA_AUTO_STEPS
+
+    path = tmp_path / "long.json"
+    Ts = 0.001
+    path.write_text(json.dumps({
+        "name": "long", "Ts": Ts, "t_final": NUMBA_AUTO_STEPS * Ts,
+        "blocks": {"r": {"type": "Step", "params": {"t_step": 1.0}}, "p": {"type": "MassSpringDamper"},
+                   "k": {"type": "Gain", "params": {"K": 3.0}}},
+        "connections": [["r.out", "k.in"], ["k.out", "p.F"]]}))
+    long = simulate(load(path), record=[("p", "z")])
+    assert long.engine == "numba" and long.status == "ok"
+    short = simulate(load(path, t_final=(NUMBA_AUTO_STEPS - 1) * Ts), record=[("p", "z")])
+    assert short.engine == "compiled"
+    np.testing.assert_array_equal(long.signals[("p", "z")][:-1], short.signals[("p", "z")])
