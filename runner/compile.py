@@ -35,8 +35,9 @@ Two backends run the same lines (:mod:`runner.numba_step` for the second):
   loop, each row with its own plant constants). It needs every block to emit
   (no fallback block, nothing bound with :meth:`Emitter.bind`), and numba.
   Both backends evaluate the same floating-point operations in the same order,
-  so they agree bit for bit (tested), except that numba's division by zero
-  gives inf or NaN (as numpy does) where CPython raises.
+  so they agree bit for bit (tested on every diagram). Squares are written as
+  products (``x * x``, as numpy computes them; CPython's ``x ** 2`` calls C
+  ``pow``, which can differ in the last bit).
 """
 
 from __future__ import annotations

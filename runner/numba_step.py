@@ -6,8 +6,8 @@ function over a batch of rows, compiled by numba in nopython mode::
     _run(k0, k1, kR, ST, P, BAD, R, [Q,] T0, T1, ...)
 
 For each batch row ``r`` (skipping rows already failed, ``BAD[r] >= 0``) it
-loads the row's signals and states from ``ST[r]`` and its parameters (the
-plants' drawn constants) from ``P[r]``, takes the steps ``k0 <= k < k1``
+loads the row's signals and states from ``ST[r]`` and its parameters (every
+constant of the blocks' code, the plants' drawn ones included) from ``P[r]``, takes the steps ``k0 <= k < k1``
 exactly as the python backend does, writes the recorded signals of step
 ``k`` to ``R[r, :, k - kR]`` (and, every ``stride`` steps, to
 ``Q[k // stride, r]``), and stores the row's floats back into ``ST[r]``.
@@ -18,7 +18,9 @@ sources (noise, tables) are read from ``T0, T1, ...``, each
 ``output`` like the python backend's tables.
 
 The rows are independent, so a row's numbers do not depend on the batch it
-ran in: a sweep's sample re-runs alone bit for bit.
+ran in: a sweep's sample re-runs alone bit for bit. Division by zero gives inf
+or NaN as in numpy (``error_model='numpy'``); the blocks' code guards the
+operations that CPython would refuse, so both backends see the same values.
 
 Compiling takes a second or more, so the source is written once to
 ``<cache>/compiled/step_<hash>.py`` (``<cache>`` as in
