@@ -4,7 +4,9 @@ A reference that is piecewise constant (steps, square waves) is cut into
 segments at its changes; each segment is a step from the output's value at the
 segment's start to the new reference level, and gets:
 
-- rise time: from 10 % to 90 % of the step (the book's ``tr`` in ``wn = 2.2/tr``);
+- rise time: from 10 % to 90 % of the output's travel to its level at the
+  segment's end (the step itself when the output settles on the reference; the
+  book's ``tr`` in ``wn = 2.2/tr``);
 - overshoot: peak past the new level, in percent of the step;
 - settling time: from the segment's start until the output stays within 2 %
   of the step around the new level (None if it never does within the segment);
@@ -96,6 +98,10 @@ def response_metrics(name: str, t: np.ndarray, ref: np.ndarray, y: np.ndarray,
             if b - a < 2:  # a reference change at the very last sample has no response yet
                 continue
             rise, over, settle = step_metrics(t[a:b], y[a:b], float(y[a]), float(ref[a]))
+            if over is not None:
+                # 10-90 % of the travel the output makes (to its level at the segment's end, as
+                # MATLAB's stepinfo), which differs from the step when it settles off the level
+                rise = step_metrics(t[a:b], y[a:b], float(y[a]), float(y[b - 1]))[0]
             segments.append(Segment(
                 t_start=float(t[a]), t_end=float(t[b - 1]), start=float(y[a]), target=float(ref[a]),
                 rise_time=rise, overshoot=over, settling_time=settle, final_error=float(err[b - 1]),

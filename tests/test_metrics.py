@@ -71,3 +71,17 @@ def test_non_piecewise_reference_gets_rms_only():
     assert m.segments == []
     assert m.rms_error == pytest.approx(np.sqrt(np.mean((ref - y) ** 2)))
     assert "rms" in format_table([m])
+
+
+def test_rise_time_is_over_the_travel_when_the_output_settles_off_the_level():
+    """A first-order response settling at 80 % of a unit step: 10-90 % of its own travel is ln(9) tau."""
+    tau = 0.7
+    t = np.arange(0, 20, 1e-3)
+    ref = np.ones_like(t)
+    y = 0.8 * (1 - np.exp(-t / tau))
+    (seg,) = response_metrics("y", t, ref, y).segments
+    assert seg.rise_time == pytest.approx(math.log(9) * tau, abs=2e-3)
+    assert seg.final_error == pytest.approx(0.2, abs=1e-9)
+    # the spec then misses on the error, not on the rise
+    assert spec_failures(response_metrics("y", t, ref, y), tr=math.log(9) * tau) == [
+        "error 0.2 > 0.01 at t = 19.999 s"]

@@ -375,8 +375,8 @@ def linear_step_response(study: str, p: dict, t: np.ndarray, output: str):
 # (study, response output, log reference, log output, segments to measure, designed tr)
 RESPONSES = {
     "arm": ("theta", "ref.out", "arm.theta", [1], 0.8),
-    # segment 0 starts from the 10 deg balance test, not from rest
-    "pendulum": ("z", "ref.out", "pendulum.z", [1], 5.0),
+    # segment 0 (z_r = 0 until t_wave = 20 s) is the 10 deg balance test; then steps from rest
+    "pendulum": ("z", "ref.out", "pendulum.z", [1, 2], 5.0),
     # "poles": the 10-90 % rise of the designed pair wn^2/(s^2 + 2 zeta wn s + wn^2)
     # (design_models): 2.2/wn is the rise only near zeta = 0.7; at 0.9 it is 2.88/wn (13.1 s at tr_phi = 10 s)
     "satellite": ("phi", "ref.out", "satellite.phi", [1], "poles"),

@@ -203,7 +203,8 @@ def test_metrics_of_each_sample_from_its_trajectory(tmp_path):
         ref, z, u = sig["r.out"][:, 0], sig["plant.z"][:, 0], sig["k.out"][:, 0]
         a = 50  # the step at 0.5 s
         frac = (z[a:] - z[a]) / (1.0 - z[a])
-        rise = t[a:][np.argmax(frac >= 0.9)] - t[a:][np.argmax(frac >= 0.1)]
+        travel = (z[a:] - z[a]) / (z[-1] - z[a])  # the rise is over the output's own travel
+        rise = t[a:][np.argmax(travel >= 0.9)] - t[a:][np.argmax(travel >= 0.1)]
         assert row["z.rise_time"] == pytest.approx(rise, abs=1e-12)
         assert row["z.overshoot"] == pytest.approx(max(frac.max() - 1, 0) * 100, rel=1e-12)
         assert row["z.ss_error"] == pytest.approx(abs(ref[-1] - z[-1]), rel=1e-12)
