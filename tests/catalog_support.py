@@ -38,3 +38,42 @@ def pair(wn: float, zeta: float) -> np.ndarray:
     """The complex pole pair of ``s^2 + 2 zeta wn s + wn^2`` (zeta < 1)."""
     wd = wn * math.sqrt(1 - zeta**2)
     return np.array([-zeta * wn + 1j * wd, -zeta * wn - 1j * wd])
+
+
+def assert_observer_block(obs, L, poles, A, B, C) -> None:
+    """An Observer block holds the design model, the gain ``L`` and the book's 10 substeps; ``A - L C`` has ``poles``."""
+    np.testing.assert_allclose(obs.p["L"], L, rtol=1e-9)
+    for name, value in (("A", A), ("B", B), ("C", C)):
+        np.testing.assert_allclose(obs.p[name], value, rtol=1e-12)
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A - obs.p["L"] @ C)), np.sort_complex(poles),
+                               atol=1e-9)
+    assert obs.p["substeps"] == 10
+
+
+def assert_dist_observer_block(obs, L, Ld, A2, C2, poles) -> None:
+    """A DisturbanceObserver block holds ``L`` and ``Ld``; the augmented ``A2 - [L; Ld] C2`` has ``poles``."""
+    np.testing.assert_allclose(obs.p["L"], L, rtol=1e-9)
+    np.testing.assert_allclose(obs.p["Ld"], Ld, rtol=1e-9)
+    L2 = np.vstack([obs.p["L"], obs.p["Ld"]])
+    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A2 - L2 @ C2)), np.sort_complex(poles),
+                               atol=1e-9)
+
+
+def cascade_loop(A, B, C, p: dict, Ts: float | None = None):
+    """z_r -> (z, F) of a successive-loop loopshaping design on the 4-state model ``(A, B, C)``, outputs
+    (z, theta): prefilter ``p["Fpre"]``, outer ``p["Cout"]`` (z error to theta_r), inner ``p["Cin"]``
+    (theta error to F); without the saturations; ZOH plant and Tustin controllers when discrete."""
+    import control as ct
+
+    plant = ct.ss(A, B, C, np.zeros((2, 1)), inputs="F", outputs=["z", "theta"], name="plant")
+    parts = [(p["Fpre"], "r", "rf", "prefilter"), (p["Cout"], "e_z", "theta_r", "Cout"), (p["Cin"], "e_th", "F", "Cin")]
+    dt = 0 if Ts is None else Ts
+    systems = [plant if Ts is None else ct.sample_system(plant, Ts, "zoh", name="plant")]
+    for G, inp, out, name in parts:
+        sys_ = ct.ss(to_control(G))
+        if Ts is not None:
+            sys_ = ct.sample_system(sys_, Ts, "tustin")
+        systems.append(ct.ss(sys_, inputs=inp, outputs=out, name=name))
+    systems += [ct.summing_junction(["rf", "-z"], "e_z", dt=dt, name="sum_z"),
+                ct.summing_junction(["theta_r", "-theta"], "e_th", dt=dt, name="sum_th")]
+    return ct.interconnect(systems, inputs="r", outputs=["z", "F"])

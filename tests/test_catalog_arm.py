@@ -37,7 +37,7 @@ import pytest
 from runner.diagram import load
 from runner.engine import simulate
 from runner.expr import resolve_parameters
-from tests.catalog_support import all_ports, pair, same_tf, sig, to_control
+from tests.catalog_support import all_ports, assert_dist_observer_block, assert_observer_block, pair, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -261,23 +261,14 @@ def test_observer_gain():
     L, poles = observer_gain()
     obs = load(path("observer")).blocks["obs"]
     A, B, C = model()
-    np.testing.assert_allclose(obs.p["L"], L, rtol=1e-9)
-    for name, value in (("A", A), ("B", B), ("C", C)):
-        np.testing.assert_allclose(obs.p[name], value, rtol=1e-12)
-    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A - obs.p["L"] @ C)), np.sort_complex(poles),
-                               atol=1e-9)
-    assert obs.p["substeps"] == 10
+    assert_observer_block(obs, L, poles, A, B, C)
     assert params("observer")["observable"]
 
 
 def test_disturbance_observer_gains():
     L, Ld, A2, C2, poles = dist_observer_gains()
     obs = load(path("dist_observer")).blocks["obs"]
-    np.testing.assert_allclose(obs.p["L"], L, rtol=1e-9)
-    np.testing.assert_allclose(obs.p["Ld"], Ld, rtol=1e-9)
-    L2 = np.vstack([obs.p["L"], obs.p["Ld"]])
-    np.testing.assert_allclose(np.sort_complex(np.linalg.eigvals(A2 - L2 @ C2)), np.sort_complex(poles),
-                               atol=1e-9)
+    assert_dist_observer_block(obs, L, Ld, A2, C2, poles)
     assert params("dist_observer")["observable"]
 
 

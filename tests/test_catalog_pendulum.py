@@ -36,7 +36,7 @@ import pytest
 from runner.diagram import load
 from runner.engine import simulate
 from runner.expr import resolve_parameters
-from tests.catalog_support import all_ports, pair, same_tf, sig, to_control
+from tests.catalog_support import all_ports, cascade_loop, pair, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -588,22 +588,8 @@ def test_outer_loop_margins_and_bands():
 def full_loop(Ts: float | None = None):
     """z_r -> (z, F) of the whole loop on the 4-state model without the saturations (ZOH plant, Tustin
     controllers when discrete)."""
-    import control as ct
-
     A, B = model()
-    plant = ct.ss(A, B, CM, np.zeros((2, 1)), inputs="F", outputs=["z", "theta"], name="plant")
-    p = params("loopshape")
-    parts = [(p["Fpre"], "r", "rf", "prefilter"), (p["Cout"], "e_z", "theta_r", "Cout"), (p["Cin"], "e_th", "F", "Cin")]
-    dt = 0 if Ts is None else Ts
-    systems = [plant if Ts is None else ct.sample_system(plant, Ts, "zoh", name="plant")]
-    for G, inp, out, name in parts:
-        G = ct.ss(to_control(G))
-        if Ts is not None:
-            G = ct.sample_system(G, Ts, "tustin")
-        systems.append(ct.ss(G, inputs=inp, outputs=out, name=name))
-    systems += [ct.summing_junction(["rf", "-z"], "e_z", dt=dt, name="sum_z"),
-                ct.summing_junction(["theta_r", "-theta"], "e_th", dt=dt, name="sum_th")]
-    return ct.interconnect(systems, inputs="r", outputs=["z", "F"])
+    return cascade_loop(A, B, CM, params("loopshape"), Ts)
 
 
 @pytest.mark.parametrize("Ts", [None, TS], ids=["continuous", "discrete"])

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import numpy as np
-
 from blocks.base import Param
 from blocks.plants import base
 
