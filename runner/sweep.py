@@ -627,6 +627,14 @@ def _numba_batch(plan, rec: _Recorder):
         return None
 
 
+def _shares_a_batch(plan) -> bool:
+    """Whether plans like ``plan`` (other numbers, same structure) can run as one numba batch."""
+    from runner.compile import generate
+
+    gen = generate(plan)
+    return not (gen.fallback or gen.bound or gen.sources)
+
+
 def _column_ports(plan) -> list[Port]:
     """The port of every column of the signal buffer."""
     ports: list[Port] = [("", "")] * plan.S.shape[1]
@@ -796,15 +804,15 @@ def _run_merged(task: ChunkTask, groups: list[list[int]], bands: np.ndarray,
     if not installed():
         return None
     seeds = [run_seed(task.sweep_seed, task.chunk, g) for g in range(len(groups))]
-    try:
-        diagrams = [_load_group(task, dict(zip(task.names, task.values[positions[0]])), seed)
-                    for positions, seed in zip(groups, seeds)]
-    except DiagramError:
-        return None
+    diagrams: list[Diagram] = []
     plans = []
     try:
         with np.errstate(all="ignore"):
-            plans = [compile_plan(d, len(positions)) for d, positions in zip(diagrams, groups)]
+            for positions, seed in zip(groups, seeds):
+                diagrams.append(_load_group(task, dict(zip(task.names, task.values[positions[0]])), seed))
+                plans.append(compile_plan(diagrams[-1], len(positions)))
+                if len(plans) == 1 and not _shares_a_batch(plans[0]):
+                    return None  # known from the first group, before loading the others
             if any(p.offsets != plans[0].offsets for p in plans):
                 return None
             order = [i for positions in groups for i in positions]
@@ -821,7 +829,7 @@ def _run_merged(task: ChunkTask, groups: list[list[int]], bands: np.ndarray,
             except NotAvailable:
                 return None
             rec.run_numba(step)
-    except DiagramError:
+    except (DiagramError, SimulationError):
         return None
     finally:
         for p in plans:
