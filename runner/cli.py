@@ -81,6 +81,9 @@ def build_parser() -> argparse.ArgumentParser:
                      help="step loop: compiled (generated float code run by Python), numba (the same code "
                           "compiled by numba; needs numba and every block compiled), interpreted (numpy "
                           "blocks), auto (compiled; numba from 500000 steps where it can run; default)")
+    run.add_argument("--compile", dest="engine", action="store_const", const="compile",
+                     help="the compiled step: on numba where it is installed and every block compiles, "
+                          "else as generated Python (whatever the run's length)")
     run.add_argument("--allow-user-blocks", action="store_true",
                      help="allow block types given as 'module:Class' (runs that Python code)")
     run.set_defaults(handler=cmd_run)

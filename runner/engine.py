@@ -233,7 +233,7 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     return n
 
 
-ENGINES = ("auto", "compiled", "numba", "interpreted")
+ENGINES = ("auto", "compiled", "numba", "interpreted", "compile")
 #: ``auto`` turns to numba from this many steps: below it, numba's import and
 #: the loading of its cached machine code (about a second) cost more than the
 #: python compiled step spends (2-10 us a step).
@@ -250,6 +250,8 @@ def choose_step(plan: Plan, engine: str, columns: np.ndarray | None = None):
       every block compiled, else InputError saying why.
     - ``auto``: ``compiled``, or ``numba`` for runs of at least
       :data:`NUMBA_AUTO_STEPS` steps where it can run; a batch is interpreted.
+    - ``compile`` (``runner run --compile``): ``numba`` where it can run
+      (installed, every block compiled), else ``compiled``, whatever the length.
     - ``interpreted``: never compiles.
 
     ``compiled`` and ``numba`` run one sample (batch 1). ``columns`` are the
@@ -258,12 +260,12 @@ def choose_step(plan: Plan, engine: str, columns: np.ndarray | None = None):
     if engine not in ENGINES:
         raise ValueError(f"engine must be one of {', '.join(ENGINES)}, got {engine!r}")
     if engine == "interpreted" or plan.batch != 1:
-        if engine in ("compiled", "numba"):
+        if engine in ("compiled", "numba", "compile"):
             raise ValueError("the compiled step runs one sample (batch 1)")
         return None
     from runner.compile import compile_step
 
-    if engine == "numba" or (engine == "auto" and plan.n_steps >= NUMBA_AUTO_STEPS):
+    if engine in ("numba", "compile") or (engine == "auto" and plan.n_steps >= NUMBA_AUTO_STEPS):
         from runner.numba_step import NotAvailable, compile_numba, installed
 
         if engine == "numba" or installed():
