@@ -20,11 +20,11 @@ def all_ports(d):
     return [(b, p.name) for b, blk in d.blocks.items() for p in blk.output_ports]
 
 
-def run_both(path, t_final=None, **kw):
+def run_both(path, t_final=None, engine="compiled", **kw):
     d1 = load(path, t_final=t_final, **kw)
     d2 = load(path, t_final=t_final, **kw)
     a = simulate(d1, record=all_ports(d1), engine="interpreted")
-    b = simulate(d2, record=all_ports(d2), engine="compiled")
+    b = simulate(d2, record=all_ports(d2), engine=engine)
     return d1, a, b
 
 
@@ -45,7 +45,10 @@ def write(tmp_path, doc):
     return path
 
 
-def test_multirate_noise_and_vector_signals(tmp_path):
+@pytest.mark.parametrize("engine", ["compiled", "numba"])
+def test_multirate_noise_and_vector_signals(tmp_path, engine):
+    if engine == "numba":
+        pytest.importorskip("numba")
     path = write(tmp_path, {
         "seed": 4,
         "blocks": {
@@ -60,7 +63,8 @@ def test_multirate_noise_and_vector_signals(tmp_path):
         "connections": [["n.out", "g.in"], ["g.out", "i.in"], ["i.out", "d.in"], ["d.out", "tf.in"],
                         ["n.out", "ss.in"]],
     })
-    d, a, b = run_both(path)
+    d, a, b = run_both(path, engine=engine)
+    assert b.engine == engine
     for port, sig in a.signals.items():
         np.testing.assert_allclose(b.signals[port], sig, rtol=0, atol=1e-12, err_msg=str(port))
     # held between hits: the 0.3 s gain changes at k = 0, 3, 6, ... only
