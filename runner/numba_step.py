@@ -214,14 +214,11 @@ def _load(source: str) -> Callable:
     key = hashlib.sha256(text.encode()).hexdigest()[:24]
     if key in _LOADED:
         return _LOADED[key]
-    folder = cache_folder()
-    path = folder / f"step_{key}.py"
-    if not path.exists():
-        folder.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
+    try:
+        path = _write_source(cache_folder(), key, text)
+    except OSError:
+        # an unwritable cache costs the compilation at every run, nothing else
+        path = _write_source(Path(tempfile.mkdtemp(prefix="runner_step_")), key, text)
     name = f"_runner_step_{key}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
@@ -230,6 +227,18 @@ def _load(source: str) -> Callable:
     spec.loader.exec_module(module)
     _LOADED[key] = module._run
     return module._run
+
+
+def _write_source(folder: Path, key: str, text: str) -> Path:
+    """``folder/step_<key>.py`` holding ``text``, written atomically unless it is there."""
+    path = folder / f"step_{key}.py"
+    if not path.exists():
+        folder.mkdir(parents=True, exist_ok=True)
+        fd, tmp = tempfile.mkstemp(dir=folder, suffix=".tmp")
+        with os.fdopen(fd, "w") as f:
+            f.write(text)
+        os.replace(tmp, path)
+    return path
 
 
 def cache_folder() -> Path:

@@ -151,3 +151,13 @@ def test_auto_turns_to_numba_for_long_runs(tmp_path):
     short = simulate(load(path, t_final=(NUMBA_AUTO_STEPS - 1) * Ts), record=[("p", "z")])
     assert short.engine == "compiled"
     np.testing.assert_array_equal(long.signals[("p", "z")][:-1], short.signals[("p", "z")])
+
+
+def test_an_unwritable_cache_still_runs(tmp_path):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("")
+    env = {**os.environ, "FMU_RUNNER_CACHE": str(blocker / "cache")}  # under a file: cannot be created
+    proc = subprocess.run([sys.executable, "-m", "runner.cli", "run", str(FLAGSHIP), "--engine", "numba",
+                           "--no-log", "--t-final", "2"], capture_output=True, text=True, env=env, timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    assert "numba engine" in proc.stdout
