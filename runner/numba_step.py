@@ -33,9 +33,11 @@ samples of a sweep share one compiled function.
 
 from __future__ import annotations
 
+import atexit
 import hashlib
 import importlib.util
 import os
+import shutil
 import sys
 import tempfile
 from dataclasses import dataclass, field
@@ -218,7 +220,9 @@ def _load(source: str) -> Callable:
         path = _write_source(cache_folder(), key, text)
     except OSError:
         # an unwritable cache costs the compilation at every run, nothing else
-        path = _write_source(Path(tempfile.mkdtemp(prefix="runner_step_")), key, text)
+        folder = tempfile.mkdtemp(prefix="runner_step_")
+        atexit.register(shutil.rmtree, folder, ignore_errors=True)
+        path = _write_source(Path(folder), key, text)
     name = f"_runner_step_{key}"
     spec = importlib.util.spec_from_file_location(name, path)
     module = importlib.util.module_from_spec(spec)
