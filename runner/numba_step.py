@@ -25,7 +25,8 @@ operations that CPython would refuse, so both backends see the same values.
 Compiling takes a second or more, so the source is written once to
 ``<cache>/compiled/step_<hash>.py`` (``<cache>`` as in
 :func:`blocks.fmu_archive.cache_root`) and compiled with numba's on-disk
-cache: the next run of the same structure loads machine code. Every constant
+cache: the next run of the same structure loads machine code (where the cache
+cannot be written, a temporary folder removed at exit serves the run). Every constant
 is a parameter, not a literal (:class:`runner.compile.Generator`'s
 ``constants_as_params``), so other gains, other draws of alpha and other
 samples of a sweep share one compiled function.
