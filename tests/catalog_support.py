@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import pytest
 
 
 def all_ports(diagram) -> list[tuple[str, str]]:
@@ -77,3 +78,30 @@ def cascade_loop(A, B, C, p: dict, Ts: float | None = None):
     systems += [ct.summing_junction(["rf", "-z"], "e_z", dt=dt, name="sum_z"),
                 ct.summing_junction(["theta_r", "-theta"], "e_th", dt=dt, name="sum_th")]
     return ct.interconnect(systems, inputs="r", outputs=["z", "F"])
+
+
+def run_cache(path):
+    """``get(design, batch=1, t_final=None, **overrides)``: the diagram ``path(design)`` run once per
+    arguments with every port recorded (compiled for one sample, numpy for a batch), checked to end ok."""
+    from runner.diagram import load
+    from runner.engine import simulate
+
+    cache = {}
+
+    def get(design: str, batch: int = 1, t_final: float | None = None, **overrides):
+        key = (design, batch, t_final, repr(sorted(overrides.items())))
+        if key not in cache:
+            diagram = load(path(design), overrides=overrides, t_final=t_final)
+            result = simulate(diagram, record=all_ports(diagram), batch=batch)
+            assert result.status == "ok", result.error
+            cache[key] = result
+        return cache[key]
+
+    return get
+
+
+def at(run, t: float) -> int:
+    """The step index of time ``t`` in a run."""
+    k = int(round(t / (run.t[1] - run.t[0])))
+    assert run.t[k] == pytest.approx(t)
+    return k

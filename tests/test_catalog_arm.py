@@ -35,9 +35,10 @@ import numpy as np
 import pytest
 
 from runner.diagram import load
-from runner.engine import simulate
 from runner.expr import resolve_parameters
-from tests.catalog_support import all_ports, assert_dist_observer_block, assert_observer_block, pair, same_tf, sig, to_control
+from tests.catalog_support import (
+    assert_dist_observer_block, assert_observer_block, at, pair, run_cache, same_tf, sig, to_control,
+)
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -154,23 +155,8 @@ def book_loopshape():
 
 @pytest.fixture(scope="module")
 def runs():
-    cache = {}
-
-    def get(design: str, robust: bool = False):
-        if (design, robust) not in cache:
-            diagram = load(path(design), overrides={"alpha": 0.2 if robust else 0.0})
-            result = simulate(diagram, record=all_ports(diagram), batch=BATCH if robust else 1)
-            assert result.status == "ok", result.error
-            cache[design, robust] = result
-        return cache[design, robust]
-
-    return get
-
-
-def at(run, t: float) -> int:
-    k = int(round(t / TS))
-    assert run.t[k] == pytest.approx(t)
-    return k
+    get = run_cache(path)
+    return lambda design, robust=False: get(design, BATCH if robust else 1, alpha=0.2 if robust else 0.0)
 
 
 def rise_and_overshoot(t, y, y0, y1):

@@ -41,11 +41,10 @@ import numpy as np
 import pytest
 
 from runner.diagram import load
-from runner.engine import simulate
 from runner.expr import resolve_parameters
 from tests.blockharness import prepare
 from tests.blockharness import simulate as drive
-from tests.catalog_support import all_ports, cascade_loop, pair, same_tf, sig, to_control
+from tests.catalog_support import at, cascade_loop, pair, run_cache, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -195,30 +194,11 @@ def uncertain_draws() -> np.ndarray:
 
 @pytest.fixture(scope="module")
 def runs():
-    """``runs(design, batch=1, t_final=None, **overrides)``: one simulation per distinct request."""
-    cache = {}
-
-    def get(design: str, batch: int = 1, t_final: float | None = None, **overrides):
-        key = (design, batch, t_final, repr(sorted(overrides.items())))
-        if key not in cache:
-            diagram = load(path(design), overrides=overrides, t_final=t_final)
-            result = simulate(diagram, record=all_ports(diagram), batch=batch,
-                              engine="compiled" if batch == 1 else "auto")
-            assert result.status == "ok", result.error
-            cache[key] = result
-        return cache[key]
-
-    return get
+    return run_cache(path)
 
 
 def robust(runs, design):
     return runs(design, BATCH, alpha=ALPHA)
-
-
-def at(run, t: float) -> int:
-    k = int(round(t / TS))
-    assert run.t[k] == pytest.approx(t)
-    return k
 
 
 def estimation_error(run, row: int = 0) -> np.ndarray:

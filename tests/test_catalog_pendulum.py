@@ -34,9 +34,8 @@ import numpy as np
 import pytest
 
 from runner.diagram import load
-from runner.engine import simulate
 from runner.expr import resolve_parameters
-from tests.catalog_support import all_ports, cascade_loop, pair, same_tf, sig, to_control
+from tests.catalog_support import at, cascade_loop, pair, run_cache, same_tf, sig, to_control
 
 DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
@@ -168,30 +167,11 @@ def rise_and_overshoot(t, y, y0, y1):
 
 @pytest.fixture(scope="module")
 def runs():
-    """``runs(design, batch=1, **overrides)``: one simulation per distinct request."""
-    cache = {}
-
-    def get(design: str, batch: int = 1, **overrides):
-        key = (design, batch, tuple(sorted(overrides.items())))
-        if key not in cache:
-            diagram = load(path(design), overrides=overrides)
-            result = simulate(diagram, record=all_ports(diagram), batch=batch,
-                              engine="compiled" if batch == 1 else "auto")
-            assert result.status == "ok", result.error
-            cache[key] = result
-        return cache[key]
-
-    return get
+    return run_cache(path)
 
 
 def robust(runs, design):
     return runs(design, BATCH, alpha=ALPHA)
-
-
-def at(run, t: float) -> int:
-    k = int(round(t / TS))
-    assert run.t[k] == pytest.approx(t)
-    return k
 
 
 def estimation_error(run, row: int = 0) -> np.ndarray:
