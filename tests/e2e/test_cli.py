@@ -17,6 +17,7 @@ from mcap.reader import make_reader
 
 import runner
 from runner.cli import ProgressBar
+from tests.e2e.python_block import flagship_with_a_python_block
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
@@ -202,19 +203,7 @@ def test_compile_flag_runs_numba_where_it_can_else_the_python_step(tmp_path):
     proc = cli("run", FLAGSHIP, "--compile", "--no-log", "--t-final", "5")
     assert proc.returncode == 0, proc.stderr
     assert "numba engine" in proc.stdout.splitlines()[0]
-    (tmp_path / "half_blocks.py").write_text(
-        "from blocks.base import FunctionBlock\n"
-        "class Half(FunctionBlock):\n"
-        "    def setup(self):\n"
-        "        self.declare_input('in')\n"
-        "        self.declare_output('out')\n"
-        "    def output(self, t, u):\n"
-        "        return (u[0] / 2,)\n")
-    doc = json.loads(FLAGSHIP.read_text())
-    doc["blocks"]["half"] = {"type": "half_blocks:Half"}
-    doc["connections"].append(["satellite.phi", "half.in"])
-    path = tmp_path / "halved.json"
-    path.write_text(json.dumps(doc))
+    path = flagship_with_a_python_block(tmp_path)
     proc = cli("run", path, "--compile", "--no-log", "--t-final", "5", "--allow-user-blocks", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "compiled engine; without a compiled form, run as numpy: half" in proc.stdout.splitlines()[0]

@@ -19,6 +19,7 @@ import pytest
 
 from runner import read_log
 from runner.sweep import SweepSpec, parse_vary, run_sweep
+from tests.e2e.python_block import flagship_with_a_python_block
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
@@ -212,19 +213,7 @@ def test_engine_option_picks_how_batches_run(tmp_path, engine):
 
 def test_engine_numba_refusal_is_one_line_and_exit_2(tmp_path):
     pytest.importorskip("numba")
-    (tmp_path / "halve_blocks.py").write_text(
-        "from blocks.base import FunctionBlock\n"
-        "class Halve(FunctionBlock):\n"
-        "    def setup(self):\n"
-        "        self.declare_input('in')\n"
-        "        self.declare_output('out')\n"
-        "    def output(self, t, u):\n"
-        "        return (u[0] / 2,)\n")
-    doc = json.loads(FLAGSHIP.read_text())
-    doc["blocks"]["half"] = {"type": "halve_blocks:Halve"}
-    doc["connections"].append(["satellite.phi", "half.in"])
-    path = tmp_path / "flagship_halved.json"
-    path.write_text(json.dumps(doc))
+    path = flagship_with_a_python_block(tmp_path)
     proc = cli("sweep", path, "-o", tmp_path / "o", "--samples", "2", "--alpha", "0.1", "--engine", "numba",
                "--allow-user-blocks")
     assert proc.returncode == 2
