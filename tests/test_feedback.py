@@ -12,19 +12,10 @@ from blocks.base import BlockError
 from blocks.dynamics import DirtyDerivative
 from blocks.feedback import Mixer, StateFeedback
 from blocks.function import Function
+from tests.arm_model import ARM, TS, arm_model, arm_zoh
 from tests.blockharness import prepare, simulate
 
-TS = 0.01
-ARM = {"m": 0.5, "l": 0.3, "g": 9.8, "b": 0.01}
 SIGN = {"back_calculation_book": 1.0, "back_calculation": -1.0, "none": 0.0}
-
-
-def arm_model():
-    m, l, b = ARM["m"], ARM["l"], ARM["b"]
-    A = np.array([[0.0, 1.0], [0.0, -3 * b / (m * l**2)]])
-    B = np.array([[0.0], [3 / (m * l**2)]])
-    C = np.array([[1.0, 0.0]])
-    return A, B, C
 
 
 def second_order(wn, zeta):
@@ -174,14 +165,6 @@ def test_back_calculation_bounds_or_winds_up_the_integral_term(anti_windup):
 
 
 # -- closed loops with designs from python-control ----------------------------------------------
-
-
-def arm_zoh():
-    from scipy.signal import cont2discrete
-
-    A, B, C = arm_model()
-    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((1, 1))), TS, method="zoh")
-    return Ad, Bd
 
 
 def test_reference_gain_gives_unit_dc_gain():

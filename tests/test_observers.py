@@ -13,22 +13,13 @@ from blocks.feedback import StateFeedback
 from blocks.function import Function
 from blocks.math import Gain, Sum
 from blocks.observers import DisturbanceObserver, Observer
+from tests.arm_model import ARM, TS, arm_model, arm_zoh
 from tests.blockharness import prepare, simulate
 
-TS = 0.01
-ARM = {"m": 0.5, "l": 0.3, "g": 9.8, "b": 0.01}
 PEND = {"m1": 0.25, "m2": 1.0, "l": 1.0, "g": 9.8, "b": 0.05}
 
 
 # -- models and designs (python-control, from the stated constants) ---------------------------
-
-
-def arm_model():
-    m, l, b = ARM["m"], ARM["l"], ARM["b"]
-    A = np.array([[0.0, 1.0], [0.0, -3 * b / (m * l**2)]])
-    B = np.array([[0.0], [3 / (m * l**2)]])
-    C = np.array([[1.0, 0.0]])
-    return A, B, C
 
 
 def pendulum_model():
@@ -358,14 +349,6 @@ def test_pendulum_chapter14_controller_matches_the_book_listing(anti_windup, sig
 
 
 # -- linear closed loops on the exact (zero-order-hold) discretization of the arm ----------------
-
-
-def arm_zoh():
-    from scipy.signal import cont2discrete
-
-    A, B, C = arm_model()
-    Ad, Bd, *_ = cont2discrete((A, B, C, np.zeros((1, 1))), TS, method="zoh")
-    return Ad, Bd
 
 
 def test_observer_based_integral_control_follows_the_continuous_design():
