@@ -575,6 +575,10 @@ class _Recorder:
             self.bad_step[0] = k0 + j
             self.bad_col[0] = np.argmin(finite[j])
 
+    def every_step_columns(self) -> np.ndarray:
+        """The columns :meth:`run_numba` needs at every step: the responses', and the bands' for a trace."""
+        return self.resp_cols if self.trace is None else np.concatenate([self.resp_cols, self.band_cols])
+
     def run_numba(self, step) -> None:
         """Run every step of a batch on the numba backend (:func:`_numba_batch`), recording as the loop would.
 
@@ -620,9 +624,8 @@ def _numba_batch(plan, rec: _Recorder):
 
     if not installed():
         return None
-    every = rec.resp_cols if rec.trace is None else np.concatenate([rec.resp_cols, rec.band_cols])
     try:
-        return compile_numba(plan, every, rec.band_cols, rec.stride)
+        return compile_numba(plan, rec.every_step_columns(), rec.band_cols, rec.stride)
     except NotAvailable:
         return None
 
@@ -823,9 +826,8 @@ def _run_merged(task: ChunkTask, groups: list[list[int]], bands: np.ndarray,
                             order)
             if len(rec.band_cols) != task.band_width:
                 return None
-            every = rec.resp_cols if rec.trace is None else np.concatenate([rec.resp_cols, rec.band_cols])
             try:
-                step = compile_numba(plans, every, rec.band_cols, rec.stride)
+                step = compile_numba(plans, rec.every_step_columns(), rec.band_cols, rec.stride)
             except NotAvailable:
                 return None
             rec.run_numba(step)
