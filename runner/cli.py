@@ -8,7 +8,9 @@ unless ``--debug``.
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -25,8 +27,10 @@ def main(argv: list[str] | None = None) -> int:
     if not getattr(args, "handler", None):
         parser.print_help(sys.stderr)
         return EXIT_INPUT
-    from runner.errors import DiagramError, SimulationError
+    from runner.errors import DiagramError, SimulationError, raise_interrupted
 
+    in_main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGINT, raise_interrupted) if in_main_thread else None
     try:
         return args.handler(args)
     except DiagramError as exc:
@@ -56,6 +60,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"error: internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)",
               file=sys.stderr)
         return EXIT_SIM
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGINT, previous)
 
 
 def build_parser() -> argparse.ArgumentParser:

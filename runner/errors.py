@@ -40,3 +40,18 @@ class SimulationError(Exception):
 
 class InputError(Exception):
     """A bad command-line input (missing file, bad option value): exit code 2."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C (SIGINT), raised by the command line's own handler.
+
+    A subclass, so every ``except KeyboardInterrupt`` still finalizes the log, but not
+    KeyboardInterrupt itself: CPython marks a *bare* KeyboardInterrupt that passes through
+    certain C entry points as unhandled and then ends the process by SIGINT at exit
+    (return code -2) even after the command caught it and chose exit code 130.
+    """
+
+
+def raise_interrupted(signum, frame) -> None:
+    """SIGINT handler: raise :class:`Interrupted` where the main thread is."""
+    raise Interrupted()

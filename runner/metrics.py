@@ -142,7 +142,8 @@ def format_table(metrics: list[ResponseMetrics]) -> str:
             if s.rise_time is None and s.overshoot is None:
                 continue
             rows.append((m.name, f"{s.t_start:g}-{s.t_end:g}", f"{s.start:.3g} -> {s.target:.3g}",
-                         num(s.rise_time), num(s.overshoot, "{:.1f} %"), num(s.settling_time),
+                         num(s.rise_time), num(s.overshoot, "{:.1f} %"),
+                         "not settled" if s.settling_time is None else num(s.settling_time),
                          f"{s.final_error:.2e}", num(s.peak_effort) + limit))
         if not any(s.rise_time is not None or s.overshoot is not None for s in m.segments):
             rows.append((m.name, "all", "-", "-", "-", "-", f"rms {m.rms_error:.2e}",

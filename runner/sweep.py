@@ -1160,6 +1160,12 @@ def write_bands(result: SweepResult, path: Path) -> Path:
     return Path(path)
 
 
+def unsettled_counts(result: SweepResult) -> dict[str, int]:
+    """Per response, the samples that ran to the end but never settled (settling time None)."""
+    return {r.name: sum(1 for row in result.rows if row["status"] == "ok" and row[f"{r.name}.settling_time"] is None)
+            for r in result.diagram.responses}
+
+
 def write_summary(result: SweepResult, path: Path, rerun: list[str]) -> Path:
     """``summary.json``: the sweep's settings, pass rate, worst sample and its re-run command."""
     spec = result.spec
@@ -1170,7 +1176,7 @@ def write_summary(result: SweepResult, path: Path, rerun: list[str]) -> Path:
         "vary": {n: d.text for n, d in spec.vary}, "set": list(spec.set_items), "t_final": result.diagram.t_final,
         "mode": result.mode, "elapsed_s": result.elapsed, "passed": result.pass_count,
         "pass_rate": result.pass_count / result.n_samples, "band_samples": result.n_band_samples,
-        "worst": worst, "rerun": rerun,
+        "worst": worst, "rerun": rerun, "did_not_settle": unsettled_counts(result),
     }
     Path(path).write_text(json.dumps(doc, indent=2, default=_jsonable_default), encoding="utf-8")
     return Path(path)

@@ -115,7 +115,7 @@ def _run(spec, args):
 
 
 def _write_and_report(result, out, fmt: str) -> None:
-    from runner.sweep import rerun_command, write_bands, write_summary, write_table
+    from runner.sweep import rerun_command, unsettled_counts, write_bands, write_summary, write_table
 
     spec = result.spec
     out.mkdir(parents=True, exist_ok=True)
@@ -134,6 +134,11 @@ def _write_and_report(result, out, fmt: str) -> None:
     table_text = _metric_table(result)
     if table_text:
         print(table_text)
+    for name, count in unsettled_counts(result).items():
+        if count:
+            ran = sum(1 for r in result.rows if r["status"] == "ok")
+            print(f"{name}: {count} of {ran} samples did not settle within 2 % by t = {d.t_final:g} s "
+                  "(settle percentiles over the others)")
     passed = result.pass_count
     spec_word = "met the declared spec" if d.responses else "ran to the end (no responses declared)"
     print(f"pass rate: {passed}/{n} ({passed / n:.1%}) {spec_word}")

@@ -28,6 +28,7 @@ from mcap.reader import make_reader
 import runner.log
 from runner.log import ChannelSpec, LogWriterError, McapLog, read_log
 from tests.mcap_independent import read_mcap
+from tests.partial_log import wait_for_messages
 from tests.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -324,7 +325,7 @@ def test_runner_run_ctrl_c_to_the_group_gives_status_interrupted(tmp_path):
     try:
         assert wait_until(lambda: children_of(proc.pid), timeout=60), "no writer process started"
         writers = children_of(proc.pid)
-        time.sleep(0.2)
+        wait_for_messages(out.with_name(out.name + ".part"), 4 * 1000, proc)  # four channels a step
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:

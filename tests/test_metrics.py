@@ -85,3 +85,15 @@ def test_rise_time_is_over_the_travel_when_the_output_settles_off_the_level():
     # the spec then misses on the error, not on the rise
     assert spec_failures(response_metrics("y", t, ref, y), tr=math.log(9) * tau) == [
         "error 0.2 > 0.01 at t = 19.999 s"]
+
+
+def test_a_step_that_never_settles_says_so():
+    """Undamped oscillation about the level: always outside the 2 % band, so no settling time."""
+    t = np.arange(0, 10, 0.01)
+    ref = np.ones_like(t)
+    ref[0] = 0.0
+    y = 1.0 - np.cos(2.0 * t)
+    m = response_metrics("y", t, ref, y)
+    assert m.segments[-1].settling_time is None
+    row = [line for line in format_table([m]).splitlines() if line.startswith("y ")][-1]
+    assert "not settled" in row

@@ -25,6 +25,7 @@ from runner.sweep import (
     run_sweep,
     sample_values,
     write_bands,
+    write_summary,
     write_table,
 )
 
@@ -491,10 +492,27 @@ def test_numba_and_numpy_batches_give_the_same_samples(tmp_path):
         assert a["plant.m"] == b["plant.m"] and a["plant.k"] == b["plant.k"]  # the same draws
         assert a["met_spec"] == b["met_spec"]
         for key in ("z.rise_time", "z.overshoot", "z.settling_time", "z.ss_error", "z.peak_effort"):
-            assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
+            if a[key] is None or b[key] is None:  # a sample that never settles (or rises) in the run
+                assert a[key] is b[key] is None, key
+            else:
+                assert a[key] == pytest.approx(b[key], rel=1e-9, abs=1e-12), key
+    assert any(r["z.settling_time"] is None for r in numba.rows)  # the None case is compared too
     for i in (0, 7):
         np.testing.assert_allclose(numba.traces[i], numpy.traces[i], rtol=0, atol=1e-12)
     np.testing.assert_allclose(numba.bands, numpy.bands, rtol=0, atol=1e-12)
+
+
+def test_the_summary_counts_the_samples_that_never_settle(tmp_path):
+    """The settling time of a sample still outside the 2 % band at t_final is empty in the
+    table, and summary.json counts those samples per response."""
+    path = loop(tmp_path)
+    result = run_sweep(SweepSpec(str(path), samples=12, seed=4, alpha=0.3, batch_size=12))
+    table = write_table(result, tmp_path / "samples.csv")
+    with open(table, newline="") as f:
+        empty = sum(1 for row in csv.DictReader(f) if row["status"] == "ok" and row["z.settling_time"] == "")
+    assert empty > 0  # the draws include springs too soft to settle in the run
+    summary = json.loads(write_summary(result, tmp_path / "summary.json", []).read_text())
+    assert summary["did_not_settle"] == {"z": empty}
 
 
 def test_a_numba_batch_marks_only_the_diverging_rows(tmp_path):

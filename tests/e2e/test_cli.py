@@ -18,6 +18,7 @@ from mcap.reader import make_reader
 import runner
 from runner.cli import ProgressBar
 from tests.e2e.python_block import flagship_with_a_python_block
+from tests.partial_log import wait_for_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
@@ -125,20 +126,19 @@ def test_sigint_leaves_finalized_log(tmp_path):
     out = tmp_path / "int.mcap"
     proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(path), "-o", str(out), "--quiet"],
                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    part = out.with_name(out.name + ".part")
-    deadline = time.monotonic() + 60
-    while not part.exists() and time.monotonic() < deadline:  # started stepping (the log is open)
-        time.sleep(0.05)
-    assert part.exists(), "the run never opened its log"
-    time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
-    _, stderr = proc.communicate(timeout=60)
+    try:  # interrupted once the log holds 100 steps (four channels a step)
+        wait_for_messages(out.with_name(out.name + ".part"), 4 * 100, proc)
+        proc.send_signal(signal.SIGINT)
+        _, stderr = proc.communicate(timeout=60)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
     assert proc.returncode == 130, stderr
     assert "Traceback" not in stderr
     log = runner.read_log(out)
     assert log.status == "interrupted"
     n = len(log.t)
-    assert 0 < n < 500001
+    assert 100 <= n < 500001
     assert assert_valid_mcap(out) == n * 4
     np.testing.assert_allclose(log.t, np.arange(n) * 0.01, rtol=0, atol=1e-9)
 
