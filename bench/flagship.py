@@ -24,9 +24,9 @@ import numpy as np
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
-from runner.diagram import load  # noqa: E402
-from runner.engine import simulate  # noqa: E402
-from runner.expr import PARAMETER_NAMESPACE  # noqa: E402
+from runner.diagram.load import load  # noqa: E402
+from runner.simulation import simulate  # noqa: E402
+from runner.diagram.parameters import PARAMETER_NAMESPACE  # noqa: E402
 
 from loops import FilterBank, tustin_ss  # noqa: E402  (bench/ is this script's folder)
 

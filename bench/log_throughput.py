@@ -4,14 +4,14 @@
 
 Sections, all in one process and one run:
 
-1. block-messages per second written by :class:`runner.log.McapLog` (construction to
+1. block-messages per second written by :class:`runner.log.writer.McapLog` (construction to
    ``close()``, wall clock) for the flagship's 14 channels with the flagship's own
    signal rows, and for 10 synthetic channels of one port each of width 1, 2 and 6
    (smooth full-precision signals), in each writer mode the installed McapLog has
    (``background=False``: formatted and written in this process; ``background=True``:
    handed to a writer process). CPU seconds are this process's and the writer
    process's (``RUSAGE_CHILDREN``, counted once it has been joined);
-2. the flagship ``satellite_loopshape`` per step through ``runner.engine.simulate`` with
+2. the flagship ``satellite_loopshape`` per step through ``runner.simulation.simulate`` with
    ``engine="compiled"`` and ``"interpreted"``, log off, log on (McapLog's default mode)
    and, where the mode exists, log on with ``background=False``;
 3. the hand-written numpy loop of bench/flagship.py, the reference of the targets
@@ -39,11 +39,12 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 sys.path.insert(0, str(ROOT / "bench"))
 
-import runner.log  # noqa: E402
+import runner.log.writer  # noqa: E402
 from flagship import FLAGSHIP, hand_loop  # noqa: E402
-from runner.diagram import load  # noqa: E402
-from runner.engine import compile_plan, simulate  # noqa: E402
-from runner.log import ChannelSpec, McapLog  # noqa: E402
+from runner.diagram.load import load  # noqa: E402
+from runner.engine.plan import compile_plan  # noqa: E402
+from runner.simulation import simulate  # noqa: E402
+from runner.log.writer import ChannelSpec, McapLog  # noqa: E402
 
 HAS_MODES = "background" in inspect.signature(McapLog).parameters
 MODES = [("background=False", {"background": False}), ("background=True", {"background": True})] \
@@ -120,19 +121,19 @@ def time_flagship(t_final: float, engine: str, log: str, tmp: Path, repeat: int)
     """us per step through simulate (compile and log included): wall, this process's CPU and
     the writer process's CPU, of the run with the best wall time."""
     best = None
-    original = runner.log.McapLog
+    original = runner.log.writer.McapLog
     for i in range(repeat):
         d = load(FLAGSHIP, t_final=t_final)
         path = None if log == "off" else tmp / f"flagship_{engine}_{i}.mcap"
         if log == "on, background=False":
-            runner.log.McapLog = _Sync
+            runner.log.writer.McapLog = _Sync
         try:
             c0, p0, t0 = children_cpu(), time.process_time(), time.perf_counter()
             res = simulate(d, log_path=path, engine=engine)
             wall, cpu, writer = (time.perf_counter() - t0, time.process_time() - p0,
                                  children_cpu() - c0)
         finally:
-            runner.log.McapLog = original
+            runner.log.writer.McapLog = original
         if res.status != "ok":
             raise RuntimeError(str(res.error))
         row = {"us_per_step": wall / res.steps * 1e6, "cpu_us_per_step": cpu / res.steps * 1e6,

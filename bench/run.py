@@ -51,8 +51,9 @@ sys.path.insert(0, str(BENCH))
 
 import loops  # noqa: E402
 from flagship import hand_loop  # noqa: E402
-from runner.diagram import load  # noqa: E402
-from runner.engine import compile_plan, simulate  # noqa: E402
+from runner.diagram.load import load  # noqa: E402
+from runner.engine.plan import compile_plan
+from runner.simulation import simulate  # noqa: E402
 
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 FLAGSHIP_FMU = ROOT / "diagrams" / "satellite_loopshape_fmu.json"
@@ -130,15 +131,15 @@ def engine_variant(name: str, engine: str | None, log_dir: Path | None) -> Varia
 def compiled_step_variants() -> list[Variant]:
     """Rows for the bare compiled step (runner/compile.py), one per backend: python and numba.
 
-    ``compile_step(plan)`` (python) and ``runner.numba_step.compile_numba(plan)``
-    (numba) for a batch-1 plan of ``runner.engine.compile_plan`` both return a
+    ``compile_step(plan)`` (python) and ``runner.engine.numba_step.compile_numba(plan)``
+    (numba) for a batch-1 plan of ``runner.engine.plan.compile_plan`` both return a
     step with ``run(k0, k1, rows)`` stepping ``k0 <= k < k1`` and appending each
     step's signal row (buffer order, ``plan.offsets``) to ``rows``. Code
     generation and numba's compilation (a warm-up run on a throwaway plan) are
     setup, not timed per step.
     """
-    from runner.compile import compile_step
-    from runner.numba_step import compile_numba, installed
+    from runner.engine.compile import compile_step
+    from runner.engine.numba_step import compile_numba, installed
 
     def bare(label: str, make, note: str) -> Variant:
         def prepare(t_final):
@@ -160,9 +161,9 @@ def compiled_step_variants() -> list[Variant]:
 
         return Variant(label, prepare, execute, note=note)
 
-    variants = [bare("compiled step [python]", compile_step, "runner.compile.compile_step, bare")]
+    variants = [bare("compiled step [python]", compile_step, "runner.engine.compile.compile_step, bare")]
     if installed():
-        variants.append(bare("compiled step [numba]", compile_numba, "runner.numba_step.compile_numba, bare"))
+        variants.append(bare("compiled step [numba]", compile_numba, "runner.engine.numba_step.compile_numba, bare"))
     else:
         variants.append(skipped("compiled step [numba]", "numba is not installed"))
     return variants
@@ -316,9 +317,9 @@ def fmu_study(t_final: float, design: dict, reference_phi: Callable[[float], np.
     """The flagship with the Satellite FMU: the runtime against a bare fmpy loop."""
     out = {"t_final": t_final, "rows": {}}
     try:
-        from runner.fmu_build import build_fmus
+        from runner.fmu.build import build_fmus
     except ImportError as exc:
-        out["skipped"] = f"runner.fmu_build not importable ({exc})"
+        out["skipped"] = f"runner.fmu.build not importable ({exc})"
         return out
     with tempfile.TemporaryDirectory(prefix="bench_fmu_") as tmp:
         tmp = Path(tmp)
@@ -365,7 +366,7 @@ def fmu_study(t_final: float, design: dict, reference_phi: Callable[[float], np.
 
 def mcap_throughput(t_final: float, tmp: Path) -> dict:
     """Block-messages per second written by McapLog with the flagship's channels and rows."""
-    from runner.log import ChannelSpec, McapLog
+    from runner.log.writer import ChannelSpec, McapLog
 
     d = load(FLAGSHIP, t_final=t_final)
     plan = compile_plan(d)
@@ -397,7 +398,7 @@ def mcap_throughput(t_final: float, tmp: Path) -> dict:
 
 _FIRST_STEP_PROBE = """
 import sys, time
-import runner.engine as engine
+import runner.simulation as simulation
 def _mark(fn):
     def wrapped(*a, **k):
         if not getattr(_mark, 'done', False):
@@ -407,9 +408,8 @@ def _mark(fn):
         return fn(*a, **k)
     return wrapped
 for name in ('step_loop', 'compiled_loop'):
-    if hasattr(engine, name):
-        setattr(engine, name, _mark(getattr(engine, name)))
-from runner.cli import main
+    setattr(simulation, name, _mark(getattr(simulation, name)))
+from runner.cli.main import main
 sys.exit(main(sys.argv[1:]))
 """
 

@@ -38,7 +38,7 @@ WATCHED = ("control", "scipy.signal", "scipy.linalg", "matplotlib", "fmpy", "net
 
 _PROBE = """
 import sys, time
-import runner.engine as engine
+import runner.simulation as simulation
 
 def _mark(fn):
     def wrapped(*a, **k):
@@ -49,9 +49,9 @@ def _mark(fn):
     return wrapped
 
 _mark.done = False
-engine.step_loop = _mark(engine.step_loop)
-engine.compiled_loop = _mark(engine.compiled_loop)
-from runner.cli import main
+simulation.step_loop = _mark(simulation.step_loop)
+simulation.compiled_loop = _mark(simulation.compiled_loop)
+from runner.cli.main import main
 code = main(sys.argv[1:])
 sys.stderr.write('MODULES %s\\n' % ','.join(m for m in WATCHED if m in sys.modules))
 sys.exit(code)

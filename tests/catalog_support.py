@@ -83,8 +83,8 @@ def cascade_loop(A, B, C, p: dict, Ts: float | None = None):
 def run_cache(path):
     """``get(design, batch=1, t_final=None, **overrides)``: the diagram ``path(design)`` run once per
     arguments with every port recorded (compiled for one sample, numpy for a batch), checked to end ok."""
-    from runner.diagram import load
-    from runner.engine import simulate
+    from runner.diagram.load import load
+    from runner.simulation import simulate
 
     cache = {}
 

@@ -76,7 +76,7 @@ class Plant(ContinuousBlock):
         ``x`` and ``u`` are tuples of state and input components, ``v`` the
         constants by name; all are numpy arrays over the batch (``xp`` =
         :data:`ARRAYS`), or symbols that record the operations as code for the
-        compiled step (:mod:`runner.symbolic`). Only arithmetic operators and
+        compiled step (:mod:`runner.engine.symbolic`). Only arithmetic operators and
         ``xp.sin``, ``xp.cos``, ``xp.clip`` are used, and a branch may test the
         block's parameters but not these values.
         """

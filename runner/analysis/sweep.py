@@ -1,6 +1,6 @@
 """Monte Carlo and parameter sweeps of a diagram: batched, chunked, in-process or on Dask.
 
-``runner sweep DIAGRAM -o OUTDIR`` (:mod:`runner.sweep_cli`) runs N samples of
+``runner sweep DIAGRAM -o OUTDIR`` (:mod:`runner.cli.sweep`) runs N samples of
 one diagram and writes a table of per-sample parameters and response metrics,
 percentile bands of every logged signal and a summary. This module does the
 work and prints nothing.
@@ -48,7 +48,7 @@ Batching limits
 ---------------
 ``--alpha`` alone, and list/grid variables (few distinct combinations), batch
 fully: one batch per combination per chunk. A batch runs on the numba
-backend of the compiled step (:mod:`runner.numba_step`: the rows side by
+backend of the compiled step (:mod:`runner.engine.numba_step`: the rows side by
 side, each with its own drawn plant; about 0.06 us per sample and step on
 the flagship) where numba is installed and every block has a compiled form,
 else on the interpreted engine's batch dimension (numpy, about 0.25 us per
@@ -63,7 +63,7 @@ so diagrams of one structure share it, each row with its own constants (1000
 flagship samples with a varied gain take about 9 s, mostly the loads). Where
 that cannot be (numba missing, noise or table sources, diagrams whose
 structure differs, ``--engine interpreted``) each group runs alone: a group of
-one sample on the python compiled step (:mod:`runner.compile`; blocks without
+one sample on the python compiled step (:mod:`runner.engine.compile`; blocks without
 a compiled form run their own methods inside it). The ``engine`` column says
 which engine ran a sample; the numbers do not depend on it beyond rounding
 (numba and the compiled step agree bit for bit). A diagram with an ``FMU`` block
@@ -82,11 +82,11 @@ seed), ``row`` (the sample's batch row), ``engine`` (``interpreted``,
 uncertain constant of each plant with alpha > 0, read from the plant's
 ``values``), then per declared response ``<name>.rise_time`` [s],
 ``.overshoot`` [%], ``.settling_time`` [s], ``.ss_error``, ``.peak_effort``
-(:mod:`runner.metrics`; the worst over the reference's step segments: the
+(:mod:`runner.analysis.metrics`; the worst over the reference's step segments: the
 largest rise, overshoot and settling time, ``ss_error`` the largest
 ``|final error|``; rise/settling empty when a segment never rises/settles),
 and ``met_spec`` (ran to the end and every response's
-:func:`runner.metrics.spec_failures` is empty), ``status`` and ``failures``.
+:func:`runner.analysis.metrics.spec_failures` is empty), ``status`` and ``failures``.
 
 A sample whose signals go non-finite (NaN, inf) does not stop its batch or
 the sweep: the step loop runs without its own finiteness check and the sweep
@@ -138,7 +138,7 @@ from typing import Any, Callable, Iterable
 
 import numpy as np
 
-from runner.diagram import Diagram, Port, load
+from runner.diagram.load import Diagram, Port, load
 from runner.errors import DiagramError, SimulationError
 
 DEFAULT_BATCH_SIZE = 1000
@@ -371,7 +371,7 @@ def _plants_with_draws(diagram: Diagram) -> list[tuple[str, str]]:
 
 def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[ChunkTask], int]:
     """Validate ``spec`` against the diagram; return the base diagram, the chunk tasks and S."""
-    from runner.diagram import parse_override
+    from runner.diagram.load import parse_override
 
     if spec.samples is not None and spec.samples < 1:
         raise SweepError(f"--samples must be at least 1, got {spec.samples}")
@@ -442,9 +442,9 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
 
 def _check_numba(diagram: Diagram) -> None:
     """``--engine numba``: refuse up front what the numba backend cannot run."""
-    from runner.compile import generate
-    from runner.engine import compile_plan
-    from runner.numba_step import installed
+    from runner.engine.compile import generate
+    from runner.engine.plan import compile_plan
+    from runner.engine.numba_step import installed
 
     if not installed():
         raise SweepError("--engine numba: numba is not installed (pip install numba)")
@@ -586,7 +586,7 @@ class _Recorder:
         the chunk's band array; traced rows get every step of the band columns
         (recorded for every row then, so only for the few batches a trace asks for).
         """
-        from runner.numba_step import BATCH_CHUNK_STEPS
+        from runner.engine.numba_step import BATCH_CHUNK_STEPS
 
         n = self.resp.shape[2]
         nr = len(self.resp_cols)
@@ -620,7 +620,7 @@ class _Recorder:
 
 def _numba_batch(plan, rec: _Recorder):
     """The numba backend for a batch, recording the response and band columns; None where it cannot run."""
-    from runner.numba_step import NotAvailable, compile_numba, installed
+    from runner.engine.numba_step import NotAvailable, compile_numba, installed
 
     if not installed():
         return None
@@ -632,7 +632,7 @@ def _numba_batch(plan, rec: _Recorder):
 
 def _shares_a_batch(plan) -> bool:
     """Whether plans like ``plan`` (other numbers, same structure) can run as one numba batch."""
-    from runner.compile import generate
+    from runner.engine.compile import generate
 
     gen = generate(plan)
     return not (gen.fallback or gen.bound or gen.sources)
@@ -649,7 +649,7 @@ def _column_ports(plan) -> list[Port]:
 def _response_row(diagram: Diagram, t: np.ndarray, resp: np.ndarray, response_ports: list[Port],
                   r: int) -> tuple[dict[str, Any], list[str]]:
     """Metric columns and spec failures of batch row ``r``."""
-    from runner.metrics import response_metrics, spec_failures
+    from runner.analysis.metrics import response_metrics, spec_failures
 
     first: dict[Port, int] = {}  # column of component 0 of each port
     for p in response_ports:
@@ -705,7 +705,9 @@ def run_chunk(task: ChunkTask) -> ChunkResult:
 def _run_group(task: ChunkTask, g: int, positions: list[int], bands: np.ndarray,
                traces: dict[int, np.ndarray]) -> list[dict[str, Any]]:
     """Run group ``g`` (chunk positions ``positions``) as one batch; its rows, bands and traces."""
-    from runner.engine import choose_step, compile_plan, compiled_loop, step_loop
+    from runner.engine.select import choose_step
+    from runner.engine.plan import compile_plan
+    from runner.engine.loops import compiled_loop, step_loop
 
     seed = run_seed(task.sweep_seed, task.chunk, g)
     rows = [{"sample": task.samples[i], "chunk": task.chunk, "seed": seed, "row": r, "engine": None,
@@ -801,8 +803,8 @@ def _run_merged(task: ChunkTask, groups: list[list[int]], bands: np.ndarray,
     """
     from types import SimpleNamespace
 
-    from runner.engine import compile_plan
-    from runner.numba_step import NotAvailable, compile_numba, installed
+    from runner.engine.plan import compile_plan
+    from runner.engine.numba_step import NotAvailable, compile_numba, installed
 
     if not installed():
         return None
@@ -1120,8 +1122,8 @@ def write_bands(result: SweepResult, path: Path) -> Path:
     run log; ``runner.read_log`` gives ``"p50/satellite.phi"``. One message
     per band point (``sequence`` = the step index, log time = its time).
     """
-    from runner.engine import _jsonable
-    from runner.log import ChannelSpec, McapLog
+    from runner.simulation import jsonable as _jsonable
+    from runner.log.writer import ChannelSpec, McapLog
 
     diagram = result.diagram
     width = sum(result.band_widths)

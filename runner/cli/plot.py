@@ -1,9 +1,9 @@
 """The ``runner plot`` and ``runner animate`` commands.
 
 :func:`add_plot_commands` registers both on the ``runner`` subparsers. The handlers
-import matplotlib (through :mod:`runner.plot` / :mod:`runner.animate`) only when they
+import matplotlib (through :mod:`runner.viz.plot` / :mod:`runner.viz.animate`) only when they
 run, so other commands start without it, and turn every problem with the input into
-:class:`runner.cli.InputError` (exit code 2).
+:class:`runner.errors.InputError` (exit code 2).
 """
 
 from __future__ import annotations
@@ -39,8 +39,9 @@ def add_plot_commands(subparsers, common: argparse.ArgumentParser) -> None:
 
 
 def cmd_plot(args) -> int:
-    from runner.cli import EXIT_OK, InputError
-    from runner.plot import PlotError, plot_log
+    from runner.cli.exits import EXIT_OK
+    from runner.errors import InputError
+    from runner.viz.plot import PlotError, plot_log
 
     try:
         out = plot_log(args.log, args.output, args.signals)
@@ -51,9 +52,10 @@ def cmd_plot(args) -> int:
 
 
 def cmd_animate(args) -> int:
-    from runner.cli import EXIT_OK, InputError
-    from runner.animate import animate_log, save_frame
-    from runner.plot import PlotError
+    from runner.cli.exits import EXIT_OK
+    from runner.errors import InputError
+    from runner.viz.animate import animate_log, save_frame
+    from runner.viz.plot import PlotError
 
     try:
         if args.frame is not None:

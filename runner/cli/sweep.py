@@ -1,4 +1,4 @@
-"""``runner sweep``: Monte Carlo and parameter sweeps (the work is in :mod:`runner.sweep`).
+"""``runner sweep``: Monte Carlo and parameter sweeps (the work is in :mod:`runner.analysis.sweep`).
 
 ::
 
@@ -63,8 +63,9 @@ def add_sweep_command(subparsers, common: argparse.ArgumentParser) -> None:
 def cmd_sweep(args) -> int:
     from pathlib import Path
 
-    from runner.cli import EXIT_OK, EXIT_SIM, InputError
-    from runner.sweep import DEFAULT_BAND_POINTS, DEFAULT_BATCH_SIZE, ClusterError, SweepError, SweepSpec, parse_vary
+    from runner.cli.exits import EXIT_OK, EXIT_SIM
+    from runner.errors import InputError
+    from runner.analysis.sweep import DEFAULT_BAND_POINTS, DEFAULT_BATCH_SIZE, ClusterError, SweepError, SweepSpec, parse_vary
 
     try:
         if args.format == "parquet":
@@ -91,14 +92,14 @@ def cmd_sweep(args) -> int:
 def _require_pyarrow() -> None:
     from importlib.util import find_spec
 
-    from runner.sweep import SweepError
+    from runner.analysis.sweep import SweepError
 
     if find_spec("pyarrow") is None:
         raise SweepError("--format parquet needs pyarrow (pip install pyarrow), or use --format csv")
 
 
 def _run(spec, args):
-    from runner.sweep import run_sweep
+    from runner.analysis.sweep import run_sweep
 
     tty = sys.stderr.isatty()
 
@@ -115,7 +116,7 @@ def _run(spec, args):
 
 
 def _write_and_report(result, out, fmt: str) -> None:
-    from runner.sweep import rerun_command, unsettled_counts, write_bands, write_summary, write_table
+    from runner.analysis.sweep import rerun_command, unsettled_counts, write_bands, write_summary, write_table
 
     spec = result.spec
     out.mkdir(parents=True, exist_ok=True)
@@ -169,7 +170,7 @@ def _metric_table(result) -> str:
     """p5/p50/p95 over the samples that ran, per response metric."""
     import numpy as np
 
-    from runner.sweep import METRICS
+    from runner.analysis.sweep import METRICS
 
     labels = {"rise_time": "rise [s]", "overshoot": "overshoot [%]", "settling_time": "settle [s]",
               "ss_error": "ss error", "peak_effort": "peak |u|"}

@@ -10,7 +10,7 @@ from __future__ import annotations
 import inspect
 
 from blocks.base import BlockError
-from runner.registry import UnknownBlockType, library, resolve
+from runner.diagram.registry import UnknownBlockType, library, resolve
 
 
 def _ports(cls) -> str:
@@ -55,7 +55,7 @@ def describe_blocks(names: list[str] | None = None, markdown: bool = False) -> s
 
 def reference_page() -> str:
     """The text of docs/blocks.md."""
-    return ("# Block library\n\nGenerated from the block classes by `python -m runner.blockdoc > docs/blocks.md`"
+    return ("# Block library\n\nGenerated from the block classes by `python -m runner.diagram.blockdoc > docs/blocks.md`"
             " (`runner blocks` prints the same); `tests/test_blockdoc.py` checks it is current.\n\n"
             + describe_blocks(markdown=True) + "\n")
 

@@ -1,7 +1,7 @@
 """Load a diagram JSON file into checked, connected, scheduled block instances.
 
 Validation collects every problem it can find before failing: JSON syntax
-(line:column), the JSON Schema (``diagram.schema.json``), parameters, block
+(line:column), the JSON Schema (``schema.json`` beside this module), parameters, block
 types and their parameters, ports and connections, port widths, sample times,
 and algebraic loops. Each problem names its JSON path and the block, port or
 parameter. The format is documented in docs/diagram-format.md.
@@ -21,7 +21,7 @@ import numpy as np
 
 from blocks.base import Block, BlockError, coerce_param
 from runner.errors import DiagramError, Problem
-from runner.registry import UnknownBlockType, resolve
+from runner.diagram.registry import UnknownBlockType, resolve
 
 Port = tuple[str, str]  # (block id, port name)
 
@@ -68,7 +68,7 @@ class Diagram:
 @cache
 def schema() -> dict:
     """The diagram JSON Schema shipped with the package."""
-    return json.loads(Path(__file__).with_name("diagram.schema.json").read_text(encoding="utf-8"))
+    return json.loads(Path(__file__).with_name("schema.json").read_text(encoding="utf-8"))
 
 
 def parse_override(text: str) -> tuple[str, Any]:
@@ -161,7 +161,7 @@ class _Loader:
         if blocks and not self.problems:
             self.resolve_widths(blocks, wiring)
         self.fail_if_problems()
-        from runner.schedule import AlgebraicLoop, schedule
+        from runner.diagram.schedule import AlgebraicLoop, schedule
 
         try:
             order = schedule(blocks, wiring)
@@ -192,7 +192,7 @@ class _Loader:
             _SCHEMA_VALID.add(self.text)
 
     def resolve_parameters(self) -> dict[str, Any]:
-        from runner.expr import ParameterError, resolve_parameters
+        from runner.diagram.parameters import ParameterError, resolve_parameters
 
         declared = dict(self.doc.get("parameters", {}))
         for name, value in self.overrides.items():
@@ -261,7 +261,7 @@ class _Loader:
         return factor
 
     def block_params(self, block_id: str, cls: type[Block], raw: dict, values: dict[str, Any]) -> dict | None:
-        from runner.expr import evaluate_parameter
+        from runner.diagram.parameters import evaluate_parameter
 
         where = f"$.blocks.{block_id}.params"
         declared = cls.all_parameters()
@@ -507,7 +507,7 @@ def _mapping_value(value: Any, values: dict[str, Any], evaluate_parameter) -> An
     if not isinstance(value, str):
         return value
     from blocks.expression import ExpressionError, names_in
-    from runner.expr import PARAMETER_NAMESPACE
+    from runner.diagram.parameters import PARAMETER_NAMESPACE
 
     try:
         names = names_in(value)

@@ -4,7 +4,7 @@ The diagram's ``parameters`` object and every numeric block parameter given as a
 string are expressions (see :mod:`blocks.expression` for the accepted syntax),
 evaluated over :data:`PARAMETER_NAMESPACE`: the base math namespace plus
 control-design helpers. Transfer functions (``tf``, ``lead``, ``lag``, ``lpf``,
-their products and sums, ``num``, ``den``) are :class:`runner.tf.TransferFunction`
+their products and sums, ``num``, ``den``) are :class:`runner.diagram.transfer_function.TransferFunction`
 and need no python-control; the helpers that do (``place``, ``lqr``, ``margin``,
 ``feedback``, ``ss``, ...) import it on first use, because importing it takes
 about a second, and return SISO transfer functions as the project's class.
@@ -29,7 +29,7 @@ from typing import Any
 import numpy as np
 
 from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, names_in
-from runner.tf import TransferFunction, control_module, is_real_scalar
+from runner.diagram.transfer_function import TransferFunction, control_module, is_real_scalar
 
 __all__ = ["PARAMETER_NAMESPACE", "ParameterError", "evaluate_parameter", "resolve_parameters"]
 

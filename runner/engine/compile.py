@@ -27,7 +27,7 @@ default engine to rounding (1e-12 is the documented bound; most blocks match
 exactly, a matrix product may sum in another order, and ``math.sin`` may
 differ from ``numpy.sin`` in the last bit).
 
-Two backends run the same lines (:mod:`runner.numba_step` for the second):
+Two backends run the same lines (:mod:`runner.engine.numba_step` for the second):
 
 - ``python``: the generated function is executed by CPython (one sample);
 - ``numba``: the same lines compiled by numba in nopython mode, for one
@@ -49,7 +49,7 @@ from typing import Any, Callable
 import numpy as np
 
 from blocks.base import Block, NotCompiled, StepError
-from runner.engine import Plan
+from runner.engine.plan import Plan
 
 CHUNK_STEPS = 2000
 
@@ -194,11 +194,11 @@ class Emitter:
         ``equations(xp, t, x, u, v) -> tuple`` is the right-hand side written
         over numbers through the math namespace ``xp``, ``v`` the floats named
         in ``constants`` (name -> a name from :meth:`param`); it is recorded as
-        inline code (:mod:`runner.symbolic`) for each stage. The arithmetic is
+        inline code (:mod:`runner.engine.symbolic`) for each stage. The arithmetic is
         that of :func:`blocks.base.rk4`. Raises NotCompiled if the equations
         cannot be recorded.
         """
-        from runner.symbolic import Recorder, Symbol, namespace
+        from runner.engine.symbolic import Recorder, Symbol, namespace
 
         rec = Recorder(self.temp, self.const)
         xp = namespace(rec)

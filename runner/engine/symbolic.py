@@ -28,8 +28,8 @@ class Recorder:
     """Where the symbols of one recording write their lines.
 
     ``temp()`` names a new local, ``const(value)`` writes a float literal
-    (the compiled step's :meth:`~runner.compile.Emitter.temp` and
-    :meth:`~runner.compile.Emitter.const`).
+    (the compiled step's :meth:`~runner.engine.compile.Emitter.temp` and
+    :meth:`~runner.engine.compile.Emitter.const`).
     """
 
     def __init__(self, temp: Callable[[], str], const: Callable[[float], str]):

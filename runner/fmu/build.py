@@ -40,7 +40,6 @@ import os
 import re
 import shlex
 import shutil
-import sys
 import tempfile
 from pathlib import Path
 
@@ -48,7 +47,7 @@ from pathlib import Path
 # the functions that build: every `runner` command imports this module to
 # register `runner fmu build`, and most never build.
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
 PROJECT_FMUS = PROJECT_ROOT / "fmus"
 SOURCE_DIR = PROJECT_FMUS / "src"
 
@@ -365,49 +364,3 @@ def project_fmu_hint(path) -> str | None:
     if folder.name == "fmus":
         return f"run `runner fmu build --out {shlex.quote(str(folder))} {match[1]}` to build {folder / p.name}"
     return None
-
-
-# -- command line -------------------------------------------------------------------------
-
-
-def add_build_command(fmu_subparsers, common=None) -> None:
-    """Add ``build`` to the ``runner fmu`` sub-commands (``common``: parent parser with --debug).
-
-    ``runner fmu build [--out DIR] [--fmi-version V] [MODEL...]``: exit code 0
-    when built, 2 for bad input (one line), 1 when the compiler fails (its
-    output follows the one-line error).
-    """
-    parents = [common] if common is not None else []
-    build = fmu_subparsers.add_parser(
-        "build", parents=parents, help="build the design-study plants as FMUs into fmus/",
-        description="Compile the six design-study plants (fmus/src) into FMI 2.0 and FMI 3.0 co-simulation "
-                    "FMUs with the C compiler ($CC, else gcc, cc or clang): fmus/<Model>_fmi2.fmu and "
-                    "fmus/<Model>_fmi3.fmu.")
-    build.add_argument("models", nargs="*", metavar="MODEL", help=f"plants to build (default all: {', '.join(MODELS)})")
-    build.add_argument("--out", metavar="DIR", help="output folder (default: the project's fmus/)")
-    build.add_argument("--fmi-version", action="append", metavar="VERSION",
-                       help="build only this FMI version, 2.0 or 3.0 (repeatable; default both)")
-    build.set_defaults(handler=cmd_fmu_build)
-
-
-def cmd_fmu_build(args) -> int:
-    """Build and print one line per FMU; errors are one line on stderr."""
-    out = Path(args.out).resolve() if args.out else PROJECT_FMUS
-    try:
-        paths = build_fmus(out, args.models, args.fmi_version or FMI_VERSIONS)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
-    except BuildError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 1
-    for path in paths:
-        print(f"built {_display(path)}")
-    return 0
-
-
-def _display(path: Path) -> str:
-    try:
-        return str(path.relative_to(Path.cwd()))
-    except ValueError:
-        return str(path)

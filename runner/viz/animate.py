@@ -57,7 +57,7 @@ from matplotlib.figure import Figure
 from matplotlib.patches import Circle, Polygon, Rectangle
 from PIL import Image
 
-from runner.plot import (PLANT_TYPES, PlotError, check_output_path, diagram_doc, find_plants, open_log,
+from runner.viz.plot import (PLANT_TYPES, PlotError, check_output_path, diagram_doc, find_plants, open_log,
                          plant_class, responses, signal)
 
 FPS = 20
@@ -272,7 +272,7 @@ def _geometry(log, plant: str, plant_type: str) -> dict[str, float]:
         if spec is None:
             continue
         try:
-            from runner.expr import evaluate_parameter
+            from runner.diagram.parameters import evaluate_parameter
 
             value = float(evaluate_parameter(spec, values))
         except Exception:  # a length only sizes the drawing: fall back to the nominal one

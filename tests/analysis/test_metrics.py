@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.optimize import brentq
 
-from runner.metrics import format_table, response_metrics, segment_starts, spec_failures, step_metrics
+from runner.analysis.metrics import format_table, response_metrics, segment_starts, spec_failures, step_metrics
 
 
 def second_order(t, zeta, wn):

@@ -1,4 +1,4 @@
-"""runner.sweep: distributions, the sample design, seeding and chunking, batched runs, outputs."""
+"""runner.analysis.sweep: distributions, the sample design, seeding and chunking, batched runs, outputs."""
 
 from __future__ import annotations
 
@@ -12,8 +12,8 @@ import numpy as np
 import pytest
 
 from runner import read_log
-from runner.cli import main as runner_main
-from runner.sweep import (
+from runner.cli.main import main as runner_main
+from runner.analysis.sweep import (
     SweepError,
     SweepSpec,
     parse_vary,
@@ -29,7 +29,7 @@ from runner.sweep import (
     write_table,
 )
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 PASS_BLOCK = '''
 from blocks.base import FunctionBlock
@@ -435,7 +435,7 @@ def test_a_changed_diagram_file_is_refused_on_the_worker(tmp_path):
 
 @pytest.fixture(scope="module")
 def fmu_diagram(tmp_path_factory):
-    from runner.fmu_build import build_fmus
+    from runner.fmu.build import build_fmus
 
     root = tmp_path_factory.mktemp("fmu")
     build_fmus(root / "fmus", ["Satellite"], ["2.0"])
@@ -446,9 +446,10 @@ def fmu_diagram(tmp_path_factory):
 
 
 def test_fmu_samples_reuse_one_instance_and_match_fresh_runs(fmu_diagram):
-    from runner.diagram import load
-    from runner.engine import compile_plan, step_loop
-    from runner.sweep import _LIVE
+    from runner.diagram.load import load
+    from runner.engine.plan import compile_plan
+    from runner.engine.loops import step_loop
+    from runner.analysis.sweep import _LIVE
 
     spec = SweepSpec(str(fmu_diagram), samples=4, seed=1, t_final=3.0, batch_size=2,
                      vary=(parse_vary("Js=list(4.5, 5.5)"),))

@@ -15,9 +15,10 @@ import json
 import numpy as np
 import pytest
 
-from runner.compile import compile_step
-from runner.diagram import load
-from runner.engine import compile_plan, simulate
+from runner.engine.compile import compile_step
+from runner.diagram.load import load
+from runner.engine.plan import compile_plan
+from runner.simulation import simulate
 
 TOL = 1e-12
 

@@ -530,8 +530,8 @@ def test_loop_through_the_observer_input_is_not_algebraic(tmp_path):
     """Engine: plant -> observer -> state feedback -> plant and -> observer.u loads and runs."""
     import json
 
-    from runner.diagram import load
-    from runner.engine import simulate as run
+    from runner.diagram.load import load
+    from runner.simulation import simulate as run
 
     A, B, C = arm_model()
     K, ki, L = arm_ch13_design()

@@ -34,13 +34,13 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runner.diagram import load
-from runner.expr import resolve_parameters
+from runner.diagram.load import load
+from runner.diagram.parameters import resolve_parameters
 from tests.catalog_support import (
     assert_dist_observer_block, assert_observer_block, at, pair, run_cache, same_tf, sig, to_control,
 )
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
 
 # design-studies.md, section A, written out again on purpose.

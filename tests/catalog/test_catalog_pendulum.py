@@ -33,11 +33,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runner.diagram import load
-from runner.expr import resolve_parameters
+from runner.diagram.load import load
+from runner.diagram.parameters import resolve_parameters
 from tests.catalog_support import at, cascade_loop, pair, run_cache, same_tf, sig, to_control
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 DESIGNS = ("statefeedback", "observer", "dist_observer", "loopshape")
 
 # design-studies.md, section B, written out again on purpose.
@@ -476,7 +476,7 @@ def uncertain_draws() -> np.ndarray:
 
 def test_robust_draws_are_the_documented_ones():
     """The robustness runs' plants are 20 distinct draws within +-20 % of every constant but g."""
-    from runner.engine import compile_plan
+    from runner.engine.plan import compile_plan
 
     diagram = load(path("statefeedback"), overrides={"alpha": ALPHA})
     compile_plan(diagram, BATCH)

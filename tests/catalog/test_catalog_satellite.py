@@ -37,11 +37,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runner.diagram import load
-from runner.engine import simulate
+from runner.diagram.load import load
+from runner.simulation import simulate
 from tests.catalog_support import pair
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 
 # design-studies.md, section C, written out again on purpose.
 JS, JP, K_SPRING, B_DAMP = 5.0, 1.0, 0.15, 0.05

@@ -44,11 +44,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runner.diagram import load
-from runner.engine import simulate
+from runner.diagram.load import load
+from runner.simulation import simulate
 from tests.catalog_support import pair
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 STATE_DESIGNS = ("statefeedback", "observer", "dist_observer")
 DESIGNS = STATE_DESIGNS + ("loopshape",)
 
@@ -358,7 +358,7 @@ def block_tf(diagram, name: str):
 def param_tf(diagram, name: str):
     import control as ct
 
-    from runner.expr import den, num
+    from runner.diagram.parameters import den, num
 
     G_ = diagram.parameters[name]
     return ct.tf(num(G_), den(G_))

@@ -31,12 +31,12 @@ import numpy as np
 import pytest
 
 from runner import read_log
-from runner.diagram import load
-from runner.engine import simulate
-from runner.expr import resolve_parameters
-from runner.tf import TransferFunction
+from runner.diagram.load import load
+from runner.simulation import simulate
+from runner.diagram.parameters import resolve_parameters
+from runner.diagram.transfer_function import TransferFunction
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 
 # design-studies.md, section C, written out again on purpose.

@@ -26,9 +26,9 @@ import numpy as np
 import pytest
 
 import runner
-from runner.expr import resolve_parameters
+from runner.diagram.parameters import resolve_parameters
 
-DIAGRAMS = Path(__file__).resolve().parent.parent / "diagrams"
+DIAGRAMS = Path(__file__).resolve().parents[2] / "diagrams"
 STUDIES = ("arm", "pendulum", "satellite", "mass", "ballbeam", "vtol")
 SLOW = {"satellite", "ballbeam", "vtol"}
 
@@ -539,8 +539,8 @@ FEASIBLE = {"ballbeam": ballbeam_feasible}
     for s in STUDIES])
 def test_twenty_uncertain_draws_stay_stable_and_track(study):
     """20 independent alpha = 0.2 draws (batch rows) in one run: finite, effort within its limit, every step settles."""
-    from runner.diagram import load
-    from runner.engine import simulate
+    from runner.diagram.load import load
+    from runner.simulation import simulate
 
     diagram = load(DIAGRAMS / f"{study}_pid.json", overrides={"alpha": 0.2})
     effort, lower, upper, until = EFFORTS[study]

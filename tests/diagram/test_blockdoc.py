@@ -4,15 +4,15 @@ from pathlib import Path
 
 import pytest
 
-from runner.blockdoc import reference_page
-from runner.registry import library
+from runner.diagram.blockdoc import reference_page
+from runner.diagram.registry import library
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 
 
 def test_docs_blocks_md_is_current():
     assert (ROOT / "docs" / "blocks.md").read_text() == reference_page(), \
-        "regenerate with: python -m runner.blockdoc > docs/blocks.md"
+        "regenerate with: python -m runner.diagram.blockdoc > docs/blocks.md"
 
 
 @pytest.mark.parametrize("name", sorted(library()))

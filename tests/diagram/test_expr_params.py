@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from blocks.expression import MATH_NAMESPACE, ExpressionError
-from runner.expr import PARAMETER_NAMESPACE, ParameterError, evaluate_parameter, resolve_parameters
+from runner.diagram.parameters import PARAMETER_NAMESPACE, ParameterError, evaluate_parameter, resolve_parameters
 
 # Satellite (Beard & McLain, design study C) in state form x = (theta, phi, thetadot, phidot).
 Js, Jp, k, b = 5.0, 1.0, 0.15, 0.05
@@ -200,7 +200,7 @@ def test_namespace_is_math_plus_control_helpers():
 
 
 def test_importing_the_namespace_does_not_import_control():
-    code = ("import sys, runner.expr as m; m.resolve_parameters({'a': '2*sqrt(b)', 'b': 4}); "
+    code = ("import sys, runner.diagram.parameters as m; m.resolve_parameters({'a': '2*sqrt(b)', 'b': 4}); "
             "print('control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"

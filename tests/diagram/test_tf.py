@@ -1,4 +1,4 @@
-"""runner.tf.TransferFunction and the parameter helpers computed without python-control,
+"""runner.diagram.transfer_function.TransferFunction and the parameter helpers computed without python-control,
 against python-control: arithmetic, helpers, ctrb/obsv, serialization, imports."""
 
 from __future__ import annotations
@@ -14,11 +14,11 @@ import control
 import numpy as np
 import pytest
 
-from runner.engine import _jsonable
-from runner.expr import PARAMETER_NAMESPACE, evaluate_parameter, resolve_parameters
-from runner.tf import TransferFunction
+from runner.simulation import jsonable as _jsonable
+from runner.diagram.parameters import PARAMETER_NAMESPACE, evaluate_parameter, resolve_parameters
+from runner.diagram.transfer_function import TransferFunction
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 
 
@@ -194,9 +194,9 @@ def test_ctrb_obsv_dimension_errors_are_python_controls(fn):
 
 
 def test_flagship_parameters_do_not_import_control_or_scipy_signal():
-    code = ("import json, sys; from runner.expr import resolve_parameters; "
+    code = ("import json, sys; from runner.diagram.parameters import resolve_parameters; "
             f"v = resolve_parameters(json.load(open({str(FLAGSHIP)!r}))['parameters']); "
-            "from runner.diagram import load; load(" + repr(str(FLAGSHIP)) + "); "
+            "from runner.diagram.load import load; load(" + repr(str(FLAGSHIP)) + "); "
             "print(sorted(m for m in ('control', 'scipy.signal') if m in sys.modules))")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=ROOT)
     assert out.stdout.strip() == "[]"

@@ -8,7 +8,6 @@ import os
 import signal
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -16,7 +15,7 @@ import pytest
 from mcap.reader import make_reader
 
 import runner
-from runner.cli import ProgressBar
+from runner.cli.run import ProgressBar
 from tests.e2e.python_block import flagship_with_a_python_block
 from tests.partial_log import wait_for_messages
 

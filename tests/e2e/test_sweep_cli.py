@@ -18,7 +18,7 @@ import numpy as np
 import pytest
 
 from runner import read_log
-from runner.sweep import SweepSpec, parse_vary, run_sweep
+from runner.analysis.sweep import SweepSpec, parse_vary, run_sweep
 from tests.e2e.python_block import flagship_with_a_python_block
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -185,7 +185,7 @@ def test_in_process_local_workers_and_a_scheduler_give_identical_results(tmp_pat
 @pytest.mark.slow
 @needs_dask
 def test_fmu_sweep_is_identical_on_local_workers(tmp_path):
-    from runner.fmu_build import build_fmus
+    from runner.fmu.build import build_fmus
 
     build_fmus(tmp_path / "fmus", ["Satellite"], ["2.0"])
     (tmp_path / "diagrams").mkdir()

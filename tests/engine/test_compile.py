@@ -8,11 +8,12 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from runner.compile import compile_step
-from runner.diagram import load
-from runner.engine import compile_plan, simulate
+from runner.engine.compile import compile_step
+from runner.diagram.load import load
+from runner.engine.plan import compile_plan
+from runner.simulation import simulate
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NATIVE_DIAGRAMS = sorted(p for p in (ROOT / "diagrams").glob("*.json") if "fmu" not in p.name)
 
 

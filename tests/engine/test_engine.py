@@ -7,8 +7,10 @@ import json
 import numpy as np
 import pytest
 
-from runner.diagram import load
-from runner.engine import compile_plan, simulate, step_loop
+from runner.diagram.load import load
+from runner.engine.plan import compile_plan
+from runner.simulation import simulate
+from runner.engine.loops import step_loop
 from runner.errors import DiagramError
 
 

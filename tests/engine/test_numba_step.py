@@ -12,15 +12,17 @@ import numpy as np
 import pytest
 
 import runner
-from runner.diagram import load
-from runner.engine import compile_plan, simulate, step_loop
+from runner.diagram.load import load
+from runner.engine.plan import compile_plan
+from runner.simulation import simulate
+from runner.engine.loops import step_loop
 from runner.errors import InputError
-from runner.numba_step import compile_numba
-from tests.test_compile import SQUARE_BLOCK
+from runner.engine.numba_step import compile_numba
+from tests.engine.test_compile import SQUARE_BLOCK
 
 pytest.importorskip("numba")
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NATIVE_DIAGRAMS = sorted(p for p in (ROOT / "diagrams").glob("*.json") if "fmu" not in p.name)
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 
@@ -137,7 +139,7 @@ def test_runner_run_on_numba_writes_the_same_log_and_caches_machine_code(tmp_pat
 
 
 def test_auto_turns_to_numba_for_long_runs(tmp_path):
-    from runner.engine import NUMBA_AUTO_STEPS
+    from runner.engine.select import NUMBA_AUTO_STEPS
 
     path = tmp_path / "long.json"
     Ts = 0.001

@@ -1,4 +1,4 @@
-"""Recording the plants' equations as code (runner.symbolic) against evaluating them on numbers."""
+"""Recording the plants' equations as code (runner.engine.symbolic) against evaluating them on numbers."""
 
 from __future__ import annotations
 
@@ -15,7 +15,7 @@ from blocks.plants.mass import MassSpringDamper
 from blocks.plants.pendulum import Pendulum
 from blocks.plants.satellite import Satellite
 from blocks.plants.vtol import VTOL
-from runner.symbolic import Recorder, Symbol, namespace
+from runner.engine.symbolic import Recorder, Symbol, namespace
 
 # VTOL twice: its rotor saturation and wind input are branches on parameters
 PLANTS = [(Arm, {}), (Pendulum, {}), (Satellite, {}), (MassSpringDamper, {}), (BallBeam, {}), (VTOL, {}),

@@ -27,7 +27,7 @@ from blocks.fmu import FMU, _log_text, port_name, variable_name
 from blocks import fmu_archive as fmu_cache
 from blocks.fmu_archive import FMUFileError, check_archive, extract, unsafe_entry
 from blocks.fmu_archive import check_platform
-from runner.fmu_info import fmu_info_text
+from runner.fmu.info import fmu_info_text
 from tests.blockharness import prepare, simulate
 from tests.fmu_fixtures import REPO, events_fmu, rewrite_fmu, thirdparty_fmus  # noqa: F401  (fixtures)
 
@@ -621,7 +621,7 @@ def test_fmu_info_says_when_it_cannot_run(fmus, tmp_path):
 def test_fmu_info_command(fmus, tmp_path, capsys):
     from argparse import Namespace
 
-    from runner.fmu_cli import cmd_fmu_info
+    from runner.cli.fmu import cmd_fmu_info
 
     assert cmd_fmu_info(Namespace(fmu=str(fmus / "Mass_Damper.fmu"))) == 0
     assert "FMI version   2.0" in capsys.readouterr().out

@@ -31,8 +31,8 @@ from blocks.plants.mass import MassSpringDamper
 from blocks.plants.pendulum import Pendulum
 from blocks.plants.satellite import Satellite
 from blocks.plants.vtol import VTOL
-from runner import fmu_build
-from runner.fmu_build import MODELS, build_fmus, project_fmu_hint
+from runner.fmu import build as fmu_build
+from runner.fmu.build import MODELS, build_fmus, project_fmu_hint
 from tests.blockharness import prepare, simulate
 
 TS = 0.01
@@ -527,7 +527,7 @@ def test_outputs_start_at_the_initial_state_parameters_and_time_advances(built, 
 
 
 def _cli(argv, capsys) -> tuple[int, str, str]:
-    from runner.fmu_build import add_build_command
+    from runner.cli.fmu import add_build_command
 
     parser = argparse.ArgumentParser(prog="runner fmu")
     add_build_command(parser.add_subparsers())
@@ -547,7 +547,7 @@ def test_cli_builds_the_named_model(tmp_path, capsys, monkeypatch):
 
 
 def test_runner_fmu_build_is_wired_into_the_runner_cli(tmp_path, capsys):
-    from runner.cli import main
+    from runner.cli.main import main
 
     assert main(["fmu", "build", "--out", str(tmp_path), "--fmi-version", "2", "Arm"]) == 0
     assert capsys.readouterr().out == f"built {tmp_path / 'Arm_fmi2.fmu'}\n"
@@ -614,6 +614,6 @@ def test_project_fmu_hint(tmp_path, monkeypatch):
 
 
 def test_project_fmu_hint_default_folder_is_the_projects_fmus():
-    assert fmu_build.PROJECT_FMUS == Path(__file__).resolve().parents[1] / "fmus"
+    assert fmu_build.PROJECT_FMUS == Path(__file__).resolve().parents[2] / "fmus"
     assert (fmu_build.PROJECT_FMUS / "src" / "plant.h").is_file()
 

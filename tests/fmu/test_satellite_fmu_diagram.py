@@ -18,9 +18,9 @@ import numpy as np
 import pytest
 
 from runner import read_log
-from runner.fmu_build import build_fmus
+from runner.fmu.build import build_fmus
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 NATIVE = ROOT / "diagrams" / "satellite_loopshape.json"
 WITH_FMU = ROOT / "diagrams" / "satellite_loopshape_fmu.json"
 
@@ -43,7 +43,7 @@ def test_fmu_diagram_is_the_flagship_with_the_fmu_as_plant():
 
 
 def test_set_reaches_the_fmu_start_values(tmp_path):
-    from runner.diagram import load
+    from runner.diagram.load import load
 
     build_fmus(tmp_path / "fmus", ["Satellite"], ["2.0"])
     (tmp_path / "diagrams").mkdir()

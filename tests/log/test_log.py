@@ -22,7 +22,7 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from runner.log import ChannelSpec, McapLog, describe, read_log
+from runner.log.writer import ChannelSpec, McapLog, describe, read_log
 from tests.mcap_independent import McapFormatError, read_mcap
 
 TS = 0.01
@@ -249,7 +249,7 @@ def node_prefix() -> Path:
     """@mcap/core and @mcap/support installed once into .cache/ of the project."""
     if shutil.which("node") is None or shutil.which("npm") is None:
         pytest.skip("node/npm not installed: cannot run the TypeScript MCAP reader")
-    prefix = Path(__file__).resolve().parents[1] / ".cache" / "mcap-node"
+    prefix = Path(__file__).resolve().parents[2] / ".cache" / "mcap-node"
     installed = [prefix / "node_modules" / "@mcap" / name / "package.json"
                  for name in ("core", "support")]
     if not all(p.exists() for p in installed):
@@ -265,7 +265,7 @@ def test_typescript_mcap_reader_reads_the_file(log_path, node_prefix):
     n = 6000
     rows = make_rows(n)
     write_log(log_path, rows)
-    script = Path(__file__).with_name("mcap_independent.mjs")
+    script = Path(__file__).resolve().parents[1] / "mcap_independent.mjs"
     result = subprocess.run(["node", str(script), str(node_prefix), str(log_path)],
                             capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
@@ -380,7 +380,7 @@ def test_killed_writer_leaves_no_file_under_the_final_name(tmp_path):
     path = tmp_path / "runs" / "killed.mcap"
     code = f"""
 import os, numpy as np
-from runner.log import ChannelSpec, McapLog
+from runner.log.writer import ChannelSpec, McapLog
 log = McapLog({str(path)!r}, channels=[ChannelSpec("/a", [("x", 1, 0)])], row_width=1,
               diagram_text="{{}}", diagram_name="k", metadata={{}}, chunk_steps=100)
 for k in range(1000):
@@ -388,7 +388,7 @@ for k in range(1000):
 os._exit(9)
 """
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            cwd=Path(__file__).resolve().parents[1], timeout=60)
+                            cwd=Path(__file__).resolve().parents[2], timeout=60)
     assert result.returncode == 9, result.stderr
     assert not path.exists()
     assert Path(str(path) + ".part").exists()

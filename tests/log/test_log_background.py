@@ -25,13 +25,13 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-import runner.log
-from runner.log import ChannelSpec, LogWriterError, McapLog, read_log
+import runner.log.writer
+from runner.log.writer import ChannelSpec, LogWriterError, McapLog, read_log
 from tests.mcap_independent import read_mcap
 from tests.partial_log import wait_for_messages
-from tests.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
+from tests.log.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 LINUX = sys.platform.startswith("linux")
 METHODS = [m for m in ("fork", "spawn") if m in multiprocessing.get_all_start_methods()]
 needs_linux = pytest.mark.skipif(not LINUX, reason="reads /proc and sends POSIX signals")
@@ -96,7 +96,7 @@ def assert_reaped(pid: int) -> None:
 ])
 def test_writer_process_gives_the_bytes_of_the_synchronous_writer(
         tmp_path, monkeypatch, start_method, n, chunk_steps, chunk_bytes):
-    monkeypatch.setattr(runner.log, "_CHUNK_BYTES", chunk_bytes)
+    monkeypatch.setattr(runner.log.writer, "_CHUNK_BYTES", chunk_bytes)
     rows = make_rows(n)
     write(tmp_path / "sync.mcap", rows, background=False, chunk_steps=chunk_steps)
     log = write(tmp_path / "bg.mcap", rows, background=True, start_method=start_method,
@@ -113,7 +113,7 @@ def test_writer_process_gives_the_bytes_of_the_synchronous_writer(
 
 def test_unordered_times_and_status_give_the_same_bytes(tmp_path, monkeypatch):
     """Message start/end times of chunks and statistics are minima/maxima, not first/last."""
-    monkeypatch.setattr(runner.log, "_CHUNK_BYTES", 2000)
+    monkeypatch.setattr(runner.log.writer, "_CHUNK_BYTES", 2000)
     rows = make_rows(900)
     times = np.random.default_rng(5).permutation(900) * 0.37
     kwargs = dict(status="error", message="StepError: x")
@@ -131,7 +131,7 @@ def test_unordered_times_and_status_give_the_same_bytes(tmp_path, monkeypatch):
 
 @pytest.mark.skipif("fork" not in METHODS, reason="the fork child inherits the monkeypatch")
 def test_unknown_mcap_version_writes_through_add_message_with_the_same_bytes(tmp_path, monkeypatch):
-    monkeypatch.setattr(runner.log._MessageAppender, "VERSIONS", ("0.0.",))
+    monkeypatch.setattr(runner.log.writer._MessageAppender, "VERSIONS", ("0.0.",))
     rows = make_rows(1200)
     write(tmp_path / "sync.mcap", rows, background=False)
     write(tmp_path / "bg.mcap", rows, background=True, start_method="fork")
@@ -246,7 +246,7 @@ def test_keyboard_interrupt_in_with_block_finishes_through_the_writer(tmp_path, 
 SCRIPT = textwrap.dedent("""
     import sys, time
     import numpy as np
-    from runner.log import ChannelSpec, McapLog
+    from runner.log.writer import ChannelSpec, McapLog
 
     def main(path, start_method):
         channels = [ChannelSpec("/a", [("x", 1, 0)]), ChannelSpec("/b", [("y", 2, 1)])]
@@ -384,7 +384,7 @@ def test_error_in_the_writer_is_reported_with_its_text(tmp_path, monkeypatch):
     def disk_full(self, times, seqs, rows):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(runner.log._McapFile, "write_rows", disk_full)
+    monkeypatch.setattr(runner.log.writer._McapFile, "write_rows", disk_full)
     path = tmp_path / "full.mcap"
     log = open_log(path, background=True, start_method="fork")
     pid = log.writer_pid
@@ -400,7 +400,7 @@ def test_error_in_the_writer_is_reported_with_its_text(tmp_path, monkeypatch):
 
 @needs_linux
 def test_stopped_writer_times_out(tmp_path, monkeypatch):
-    monkeypatch.setattr(runner.log, "_WRITER_TIMEOUT", 0.5)
+    monkeypatch.setattr(runner.log.writer, "_WRITER_TIMEOUT", 0.5)
     path = tmp_path / "stopped.mcap"
     log = open_log(path, background=True)
     pid = log.writer_pid
@@ -450,7 +450,7 @@ def test_killed_simulation_leaves_part_file_and_the_writer_exits(tmp_path, start
     path = tmp_path / "runs" / "killed.mcap"
     code = textwrap.dedent(f"""
         import os, sys, numpy as np
-        from runner.log import ChannelSpec, McapLog
+        from runner.log.writer import ChannelSpec, McapLog
         if __name__ == "__main__":
             log = McapLog({str(path)!r}, channels=[ChannelSpec("/a", [("x", 1, 0)])], row_width=1,
                           diagram_text="{{}}", diagram_name="k", metadata={{}}, chunk_steps=100,

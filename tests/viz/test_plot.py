@@ -3,7 +3,7 @@
 Logs come from running diagrams: the flagship (satellite loopshaping, 20 s) through
 ``runner run`` as a subprocess, and for the other five plants small open-loop diagrams
 written here (the plant driven by steps or sines for a few seconds). Observer logs are
-written directly with :class:`runner.log.McapLog` from states and estimates computed
+written directly with :class:`runner.log.writer.McapLog` from states and estimates computed
 here, since the observer blocks are not part of this module.
 
 Images are checked for being valid and non-trivial (PIL opens them, size, grey-level
@@ -14,8 +14,6 @@ formulas evaluated here from the logged states.
 
 from __future__ import annotations
 
-import argparse
-import inspect
 import json
 import math
 import subprocess
@@ -26,14 +24,14 @@ import numpy as np
 import pytest
 from PIL import Image
 
-import runner.cli
+from runner.cli.exits import EXIT_INPUT
+from runner.cli.main import main as runner_main
 from runner import read_log
-from runner.animate import Scene, animate_log, save_frame
-from runner.log import ChannelSpec, McapLog
-from runner.plot import PlotError, default_panels, observer_panels, plot_log, response_panels
-from runner.plot_cli import add_plot_commands
+from runner.viz.animate import Scene, animate_log, save_frame
+from runner.log.writer import ChannelSpec, McapLog
+from runner.viz.plot import PlotError, default_panels, observer_panels, plot_log, response_panels
 
-ROOT = Path(__file__).resolve().parents[1]
+ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 HOVER = (1.0 + 2 * 0.25) * 9.81 / 2  # VTOL rotor thrust at hover, (mc + 2 mr) g / 2
 BALL_EQ = 0.35 * 9.8 * 0.25 / 0.5 + 2.0 * 9.8 / 2  # ball-beam force holding z = l/2, theta = 0
@@ -76,31 +74,8 @@ def open_loop_diagram(plant_type: str) -> dict:
 
 
 def cli(argv: list[str]) -> int:
-    """``runner.cli.main`` with the plot commands registered (until cli.py registers them itself)."""
-    if "add_plot_commands" in inspect.getsource(runner.cli):
-        return runner.cli.main(argv)
-    parser = argparse.ArgumentParser(prog="runner")
-    parser.add_argument("--debug", action="store_true")
-    common = argparse.ArgumentParser(add_help=False)
-    common.add_argument("--debug", action="store_true")
-    add_plot_commands(parser.add_subparsers(dest="command"), common)
-    args = parser.parse_args(argv)
-    original = runner.cli.build_parser
-    runner.cli.build_parser = lambda: _Fixed(args)
-    try:
-        return runner.cli.main(argv)
-    finally:
-        runner.cli.build_parser = original
-
-
-class _Fixed:
-    """A parser stand-in returning already parsed arguments, so main's error handling runs."""
-
-    def __init__(self, args):
-        self.args = args
-
-    def parse_args(self, argv):
-        return self.args
+    """``runner ARGV`` in this process, with main's error handling."""
+    return runner_main(argv)
 
 
 @pytest.fixture(scope="session")
@@ -114,7 +89,7 @@ def logs(tmp_path_factory) -> dict[str, Path]:
         diagram = folder / f"{plant_type}.json"
         diagram.write_text(json.dumps(open_loop_diagram(plant_type)))
         out[plant_type] = folder / f"{plant_type}.mcap"
-        assert runner.cli.main(["run", str(diagram), "--quiet", "-o", str(out[plant_type])]) == 0
+        assert runner_main(["run", str(diagram), "--quiet", "-o", str(out[plant_type])]) == 0
     return out
 
 
@@ -382,7 +357,7 @@ def no_plant_log(tmp_path) -> Path:
            "blocks": {"s": {"type": "Step", "params": {}}, "g": {"type": "Gain", "params": {"K": 2}}},
            "connections": [["s.out", "g.in"]], "log": "all"}
     (tmp_path / "np.json").write_text(json.dumps(doc))
-    assert runner.cli.main(["run", str(tmp_path / "np.json"), "--quiet", "-o", str(tmp_path / "np.mcap")]) == 0
+    assert runner_main(["run", str(tmp_path / "np.json"), "--quiet", "-o", str(tmp_path / "np.mcap")]) == 0
     return tmp_path / "np.mcap"
 
 
@@ -410,7 +385,7 @@ def test_cli_input_errors(logs, tmp_path, capsys, argv, message):
     names = {"tmp": tmp_path, "sat": logs["Satellite"],
              "noplant": no_plant_log(tmp_path) if "{noplant}" in " ".join(argv) else ""}
     argv = [a.format(**names) for a in argv]
-    assert cli(argv) == runner.cli.EXIT_INPUT
+    assert cli(argv) == EXIT_INPUT
     err = capsys.readouterr().err
     assert err.startswith(message.format(**names)), err
     assert len(err.strip().splitlines()) == 1
@@ -421,10 +396,8 @@ def test_plot_error_is_a_value_error(tmp_path):
         plot_log(tmp_path / "none.mcap")
 
 
-# What the `runner` console script runs. (``python -m runner.cli`` would load the CLI module
-# twice, as __main__ and as runner.cli, and the InputError raised by runner.plot_cli would
-# then not be the class main() catches.)
-RUNNER = [sys.executable, "-c", "import sys; from runner.cli import main; sys.exit(main())"]
+# What the `runner` console script runs.
+RUNNER = [sys.executable, "-c", "import sys; from runner.cli.main import main; sys.exit(main())"]
 
 
 @pytest.mark.slow

@@ -1,0 +1,1 @@
+"""log -> numbers: step-response metrics and parameter sweeps (Monte Carlo, grids) over runs."""

@@ -1,0 +1,122 @@
+"""``runner run DIAGRAM``: simulate, log every signal to MCAP, print the response summary."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+import time
+from pathlib import Path
+
+from runner.cli.diagram_args import add_diagram_arguments, load_diagram
+from runner.cli.exits import EXIT_OK
+from runner.errors import InputError
+
+
+def add_run_command(subparsers, common: argparse.ArgumentParser) -> None:
+    run = subparsers.add_parser("run", parents=[common], help="simulate a diagram and log every signal to MCAP")
+    add_diagram_arguments(run)
+    run.add_argument("-o", "--output", help="MCAP log path (default runs/<name>.mcap)")
+    run.add_argument("--t-final", type=float, help="simulated time [s], overriding the diagram's t_final")
+    run.add_argument("--seed", type=int, help="seed of noise and parameter draws (overrides the diagram's)")
+    run.add_argument("--quiet", action="store_true", help="no progress bar and no summary")
+    run.add_argument("--no-log", action="store_true", help="do not write an MCAP log")
+    run.add_argument("--engine", choices=("auto", "compiled", "numba", "interpreted"), default="auto",
+                     help="step loop: compiled (generated float code run by Python), numba (the same code "
+                          "compiled by numba; needs numba and every block compiled), interpreted (numpy "
+                          "blocks), auto (compiled; numba from 500000 steps where it can run; default)")
+    run.add_argument("--compile", dest="engine", action="store_const", const="compile",
+                     help="the compiled step: on numba where it is installed and every block compiles, "
+                          "else as generated Python (whatever the run's length)")
+    run.set_defaults(handler=cmd_run)
+
+
+def cmd_run(args) -> int:
+    from runner.analysis.metrics import format_table, response_metrics, spec_failures
+    from runner.simulation import simulate
+
+    diagram = load_diagram(args)
+    out = None
+    if not args.no_log:
+        out = Path(args.output) if args.output else Path("runs") / f"{diagram.name}.mcap"
+        if out.is_dir():
+            raise InputError(f"output '{out}' is a directory")
+    record = [p for r in diagram.responses for p in (r.reference, r.output, r.effort) if p is not None]
+    bar = None if args.quiet else ProgressBar(diagram.n_steps, diagram.Ts)
+    start = time.perf_counter()
+    try:
+        result = simulate(diagram, log_path=out, record=record, progress=bar, progress_every=max(diagram.n_steps // 200, 1),
+                          metadata={"overrides": ";".join(args.set),
+                                                "block_overrides": ";".join(args.set_block)}, engine=args.engine)
+    finally:
+        if bar is not None:
+            bar.close()
+    elapsed = time.perf_counter() - start
+    if result.error is not None:
+        if out is not None:
+            print(f"log: {out} ({result.steps} steps, finalized up to the failure)", file=sys.stderr)
+        raise result.error
+    if not args.quiet:
+        us = elapsed / max(result.steps, 1) * 1e6
+        print(f"{diagram.name}: {result.steps} steps of {diagram.Ts:g} s to t = {result.t[-1]:g} s "
+              f"in {elapsed:.2f} s ({us:.1f} us/step, {_engine_text(result)})")
+        if diagram.responses:
+            metrics = [
+                response_metrics(r.name, result.t, _first(result.signals[r.reference]),
+                                 _first(result.signals[r.output]),
+                                 _first(result.signals[r.effort]) if r.effort else None, r.limit)
+                for r in diagram.responses]
+            print(format_table(metrics))
+            for r, m in zip(diagram.responses, metrics):
+                failures = spec_failures(m, r.tr, r.tolerance)
+                verdict = "meets its spec" if not failures else "misses its spec: " + "; ".join(failures)
+                print(f"{r.name}: {verdict}")
+        else:
+            print("(declare \"responses\" in the diagram for a response summary)")
+        if out is not None:
+            print(f"log: {out}")
+    return EXIT_OK
+
+
+def _engine_text(result) -> str:
+    if not result.fallback:
+        return f"{result.engine} engine"
+    names = ", ".join(result.fallback)
+    return f"compiled engine; without a compiled form, run as numpy: {names}"
+
+
+def _first(signal):
+    """Batch row 0, first component: the scalar signal of a response."""
+    return signal[:, 0, 0]
+
+
+class ProgressBar:
+    """A one-line progress bar on stderr, shown once a run has taken more than ``delay`` seconds."""
+
+    def __init__(self, n_steps: int, Ts: float, stream=None, delay: float = 0.5, width: int = 30):
+        self.n = max(n_steps, 1)
+        self.Ts = Ts
+        self.stream = stream if stream is not None else sys.stderr
+        self.enabled = stream is not None or (hasattr(self.stream, "isatty") and self.stream.isatty())
+        self.start = time.perf_counter()
+        self.delay = delay
+        self.width = width
+        self.shown = False
+
+    def __call__(self, k: int) -> None:
+        if not self.enabled:
+            return
+        elapsed = time.perf_counter() - self.start
+        if elapsed < self.delay:
+            return
+        frac = k / self.n
+        filled = int(self.width * frac)
+        eta = elapsed * (1 - frac) / frac if frac > 0 else 0.0
+        self.stream.write(f"\r[{'#' * filled}{'.' * (self.width - filled)}] {frac * 100:5.1f} %  "
+                          f"t = {k * self.Ts:.4g} s  eta {eta:.1f} s")
+        self.stream.flush()
+        self.shown = True
+
+    def close(self) -> None:
+        if self.shown:
+            self.stream.write("\r" + " " * (self.width + 50) + "\r")
+            self.stream.flush()

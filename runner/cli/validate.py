@@ -1,0 +1,23 @@
+"""``runner validate DIAGRAM``: every problem with its JSON path, or the schedule."""
+
+from __future__ import annotations
+
+import argparse
+
+from runner.cli.diagram_args import add_diagram_arguments, load_diagram
+from runner.cli.exits import EXIT_OK
+
+
+def add_validate_command(subparsers, common: argparse.ArgumentParser) -> None:
+    val = subparsers.add_parser("validate", parents=[common], help="check a diagram without running it")
+    add_diagram_arguments(val)
+    val.set_defaults(handler=cmd_validate)
+
+
+def cmd_validate(args) -> int:
+    diagram = load_diagram(args)
+    n_ports = sum(len(b.output_ports) for b in diagram.blocks.values())
+    print(f"{args.diagram}: valid ({len(diagram.blocks)} blocks, {n_ports} output ports, "
+          f"{diagram.n_steps} steps of {diagram.Ts:g} s)")
+    print("order: " + " -> ".join(diagram.order))
+    return EXIT_OK

@@ -1,0 +1,162 @@
+"""A run: a diagram's plan stepped by the chosen engine, each step logged to MCAP.
+
+The one place where the engine (:mod:`runner.engine`) meets the log
+(:mod:`runner.log`): it opens the log with the run's channels and metadata,
+feeds it every step taken and finalizes it on every way out (done, a failing
+step, Ctrl-C).
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from typing import Callable
+
+import numpy as np
+
+from runner.diagram.load import Diagram, Port
+from runner.engine.loops import compiled_loop, step_loop
+from runner.engine.plan import Plan, compile_plan
+from runner.engine.select import choose_step
+from runner.errors import SimulationError
+
+
+@dataclass
+class RunResult:
+    """What a run produced: sample times and the recorded signals (batch x width per port)."""
+
+    t: np.ndarray
+    signals: dict[Port, np.ndarray]
+    steps: int
+    status: str
+    error: SimulationError | None = None
+    engine: str = "interpreted"
+    #: Blocks that ran their numpy methods inside a compiled step.
+    fallback: list[str] = field(default_factory=list)
+
+
+def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = None, batch: int = 1,
+             progress: Callable[[int], None] | None = None, progress_every: int = 0,
+             metadata: dict[str, str] | None = None, engine: str = "auto") -> RunResult:
+    """Compile and run ``diagram``, log to MCAP at ``log_path`` (if given), record ``record`` ports.
+
+    ``engine`` picks the step loop (:func:`choose_step`): both give the same
+    results (to rounding); the compiled one is many times faster for a
+    single run.
+
+    A SimulationError is returned in the result (status "error") with the log
+    finalized up to the failing step; KeyboardInterrupt finalizes the log as
+    "interrupted" and propagates.
+    """
+    record = list(dict.fromkeys(record or []))
+    plan = compile_plan(diagram, batch)
+    step = None
+    try:
+        n = plan.n_steps + 1
+        rec_cols = plan.columns(record)
+        rec = np.full((n, batch, len(rec_cols)), np.nan)
+        # Before the log opens, so an engine that cannot run leaves no file; numba's
+        # machine code is made (or loaded) at the first step, with the log open.
+        # without a log, the compiled rows need only the recorded columns
+        step = choose_step(plan, engine, rec_cols if log_path is None else None)
+        log = _open_log(plan, log_path, metadata) if log_path is not None else None
+        taken = 0
+
+        class Sink:
+            def __call__(self, k: int, t: float, S: np.ndarray) -> None:
+                nonlocal taken
+                taken = k + 1
+                if record:
+                    rec[k] = S[:, rec_cols]
+                if log is not None:
+                    log.append(k, t, S[0])
+
+            def rows(self, k0: int, R: np.ndarray) -> None:
+                nonlocal taken
+                taken = k0 + len(R)
+                if record:
+                    rec[k0:taken, 0, :] = R if log is None else R[:, rec_cols]
+                if log is not None:
+                    for i in range(len(R)):
+                        log.append(k0 + i, (k0 + i) * diagram.Ts, R[i])
+
+        sink = Sink()
+
+        status, error = "ok", None
+        try:
+            active = sink if (record or log is not None) else None
+            if step is None:
+                step_loop(plan, active, progress, progress_every)
+            else:
+                compiled_loop(plan, step, active, progress)
+            if active is None:
+                taken = n
+        except SimulationError as exc:
+            status, error = "error", exc
+        except KeyboardInterrupt:
+            if log is not None:
+                log.close(status="interrupted", message="interrupted (Ctrl-C)")
+            raise
+        except BaseException as exc:
+            if log is not None:
+                log.close(status="error", message=f"{type(exc).__name__}: {exc}")
+            raise
+        if log is not None:
+            log.close(status=status, message=str(error) if error else "")
+    finally:
+        plan.finalize()
+    signals = {}
+    col = 0
+    for port in record:
+        w = plan.offsets[port][1]
+        signals[port] = rec[:taken, :, col:col + w]
+        col += w
+    t = np.arange(taken) * diagram.Ts
+    return RunResult(t, signals, taken, status, error, "interpreted" if step is None else step.engine,
+                     [] if step is None else step.fallback)
+
+
+def _open_log(plan: Plan, path, metadata: dict[str, str] | None):
+    from runner.log.writer import ChannelSpec, McapLog  # mcap only for a run that logs
+
+    diagram = plan.diagram
+    by_block: dict[str, list[tuple[str, int, int]]] = {}
+    for block_id, port in diagram.log:
+        a, w = plan.offsets[(block_id, port)]
+        by_block.setdefault(block_id, []).append((port, w, a))
+    channels = [ChannelSpec(f"/{b}", fields) for b, fields in by_block.items()]
+    meta = {
+        "name": diagram.name,
+        "Ts": repr(diagram.Ts),
+        "t_final": repr(diagram.t_final),
+        "n_steps": str(diagram.n_steps),
+        "seed": str(diagram.seed),
+        "parameters": json.dumps({k: jsonable(v) for k, v in diagram.parameters.items()}, sort_keys=True),
+        "block_types": json.dumps(diagram.types),
+        "responses": json.dumps([
+            {"name": r.name, "reference": ".".join(r.reference), "output": ".".join(r.output),
+             "effort": ".".join(r.effort) if r.effort else None, "limit": r.limit}
+            for r in diagram.responses]),
+        **(metadata or {}),
+    }
+    return McapLog(path, channels=channels, row_width=plan.S.shape[1], diagram_text=diagram.text,
+                   diagram_name=diagram.name, metadata=meta)
+
+
+def jsonable(value):
+    """A parameter value as JSON: numbers, nested lists, complex as [re, im], SISO TFs as num/den."""
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, np.ndarray):
+        return jsonable(value.tolist())
+    if isinstance(value, complex):
+        return [value.real, value.imag]
+    if isinstance(value, (int, float, str, bool)) or value is None:
+        return value
+    if isinstance(value, (list, tuple)):
+        return [jsonable(v) for v in value]
+    if hasattr(value, "num") and hasattr(value, "den") and value.ninputs == value.noutputs == 1:
+        # a SISO transfer function: runner.diagram.transfer_function's (1-D arrays) or python-control's (nested lists)
+        num, den = (c if isinstance(c, np.ndarray) else c[0][0] for c in (value.num, value.den))
+        return {"num": np.asarray(num).tolist(), "den": np.asarray(den).tolist()}
+    return " ".join(repr(value).split())
