@@ -7,7 +7,8 @@ import keyword
 import numpy as np
 
 from blocks.base import REQUIRED, BlockError, FunctionBlock, NotCompiled, Param, StepError, component
-from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, evaluate, float_code
+from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, evaluate
+from blocks.float_code import float_code
 
 __all__ = ["Function"]
 
@@ -35,7 +36,7 @@ class Function(FunctionBlock):
 
     In the compiled step an elementwise expression (numbers, ``t``, inputs of
     width 1 or the output width, arithmetic, comparisons, conditionals and the
-    elementwise math functions; see :func:`blocks.expression.float_code`)
+    elementwise math functions; see :func:`blocks.float_code.float_code`)
     becomes float code per output element; anything else (indexing, matrix
     products, reductions, ``%``, ``//``) runs this numpy evaluation instead.
 

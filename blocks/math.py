@@ -9,7 +9,7 @@ from __future__ import annotations
 import numpy as np
 
 from blocks.base import REQUIRED, BlockError, DiscreteBlock, FunctionBlock, Param, component
-from blocks.expression import divide_code
+from blocks.float_code import divide_code
 from blocks.sources import common_width
 
 
