@@ -42,7 +42,8 @@ FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
 
 def _sweep_seconds(spec, workers: int | None) -> tuple[float, float, object]:
     """Wall-clock and this process's CPU seconds of one sweep with its outputs."""
-    from runner.analysis.sweep import rerun_command, run_sweep, write_bands, write_summary, write_table
+    from runner.analysis.sweep import run_sweep
+    from runner.analysis.sweep_output import rerun_command, write_bands, write_summary, write_table
 
     start, cpu = time.perf_counter(), time.process_time()
     result = run_sweep(spec, workers=workers)
@@ -59,7 +60,8 @@ def measure(samples: int = 1000, t_final: float = 200.0, alpha: float = 0.2, wor
     from flagship import hand_loop
 
     from runner.diagram.load import load
-    from runner.analysis.sweep import DEFAULT_BATCH_SIZE, SweepSpec, parse_vary
+    from runner.analysis.sweep import DEFAULT_BATCH_SIZE, SweepSpec
+    from runner.analysis.sweep_design import parse_vary
 
     diagram = load(FLAGSHIP, t_final=t_final)
     # the hand loop reads python-control's coefficient layout (G.num[0][0])

@@ -65,7 +65,9 @@ def cmd_sweep(args) -> int:
 
     from runner.cli.exits import EXIT_OK, EXIT_SIM
     from runner.errors import InputError
-    from runner.analysis.sweep import DEFAULT_BAND_POINTS, DEFAULT_BATCH_SIZE, ClusterError, SweepError, SweepSpec, parse_vary
+    from runner.analysis.sweep import DEFAULT_BAND_POINTS, DEFAULT_BATCH_SIZE, SweepSpec
+    from runner.analysis.sweep_cluster import ClusterError
+    from runner.analysis.sweep_design import SweepError, parse_vary
 
     try:
         if args.format == "parquet":
@@ -92,7 +94,7 @@ def cmd_sweep(args) -> int:
 def _require_pyarrow() -> None:
     from importlib.util import find_spec
 
-    from runner.analysis.sweep import SweepError
+    from runner.analysis.sweep_design import SweepError
 
     if find_spec("pyarrow") is None:
         raise SweepError("--format parquet needs pyarrow (pip install pyarrow), or use --format csv")
@@ -116,7 +118,7 @@ def _run(spec, args):
 
 
 def _write_and_report(result, out, fmt: str) -> None:
-    from runner.analysis.sweep import rerun_command, unsettled_counts, write_bands, write_summary, write_table
+    from runner.analysis.sweep_output import rerun_command, unsettled_counts, write_bands, write_summary, write_table
 
     spec = result.spec
     out.mkdir(parents=True, exist_ok=True)

@@ -13,21 +13,10 @@ import pytest
 
 from runner import read_log
 from runner.cli.main import main as runner_main
-from runner.analysis.sweep import (
-    SweepError,
-    SweepSpec,
-    parse_vary,
-    prepare,
-    release_instances,
-    rerun_command,
-    run_chunk,
-    run_seed,
-    run_sweep,
-    sample_values,
-    write_bands,
-    write_summary,
-    write_table,
-)
+from runner.analysis.sweep import SweepSpec, prepare, run_sweep
+from runner.analysis.sweep_chunk import release_instances, run_chunk
+from runner.analysis.sweep_design import SweepError, parse_vary, run_seed, sample_values
+from runner.analysis.sweep_output import rerun_command, write_bands, write_summary, write_table
 
 ROOT = Path(__file__).resolve().parents[2]
 
@@ -449,7 +438,7 @@ def test_fmu_samples_reuse_one_instance_and_match_fresh_runs(fmu_diagram):
     from runner.diagram.load import load
     from runner.engine.plan import compile_plan
     from runner.engine.loops import step_loop
-    from runner.analysis.sweep import _LIVE
+    from runner.analysis.sweep_chunk import _LIVE
 
     spec = SweepSpec(str(fmu_diagram), samples=4, seed=1, t_final=3.0, batch_size=2,
                      vary=(parse_vary("Js=list(4.5, 5.5)"),))

@@ -18,7 +18,8 @@ import numpy as np
 import pytest
 
 from runner import read_log
-from runner.analysis.sweep import SweepSpec, parse_vary, run_sweep
+from runner.analysis.sweep import SweepSpec, run_sweep
+from runner.analysis.sweep_design import parse_vary
 from tests.e2e.python_block import flagship_with_a_python_block
 
 ROOT = Path(__file__).resolve().parents[2]
