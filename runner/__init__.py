@@ -2,8 +2,8 @@
 
 
 def read_log(path):
-    """Read an MCAP log written by ``runner run``; see :func:`runner.log.writer.read_log`."""
-    from runner.log.writer import read_log as _read_log
+    """Read an MCAP log written by ``runner run``; see :func:`runner.log.reader.read_log`."""
+    from runner.log.reader import read_log as _read_log
 
     return _read_log(path)
 

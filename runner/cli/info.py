@@ -19,7 +19,7 @@ def cmd_info(args) -> int:
     path = Path(args.log)
     if not path.is_file():
         raise InputError(f"{path}: no such file")
-    from runner.log.writer import describe
+    from runner.log.reader import describe
 
     try:
         print(describe(path))

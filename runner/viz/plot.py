@@ -57,7 +57,7 @@ class PlotError(ValueError):
 
 def open_log(path: str | os.PathLike):
     """Read a run log, raising :class:`PlotError` with a one-line reason if it cannot."""
-    from runner.log.writer import read_log
+    from runner.log.reader import read_log
 
     path = Path(path)
     if not path.is_file():

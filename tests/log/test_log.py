@@ -22,7 +22,8 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
-from runner.log.writer import ChannelSpec, McapLog, describe, read_log
+from runner.log.reader import describe, read_log
+from runner.log.writer import ChannelSpec, McapLog
 from tests.mcap_independent import McapFormatError, read_mcap
 
 TS = 0.01

@@ -25,8 +25,11 @@ import numpy as np
 import pytest
 from mcap.reader import make_reader
 
+import runner.log.mcap_file
 import runner.log.writer
-from runner.log.writer import ChannelSpec, LogWriterError, McapLog, read_log
+import runner.log.writer_process
+from runner.log.reader import read_log
+from runner.log.writer import ChannelSpec, LogWriterError, McapLog
 from tests.mcap_independent import read_mcap
 from tests.partial_log import wait_for_messages
 from tests.log.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
@@ -131,7 +134,7 @@ def test_unordered_times_and_status_give_the_same_bytes(tmp_path, monkeypatch):
 
 @pytest.mark.skipif("fork" not in METHODS, reason="the fork child inherits the monkeypatch")
 def test_unknown_mcap_version_writes_through_add_message_with_the_same_bytes(tmp_path, monkeypatch):
-    monkeypatch.setattr(runner.log.writer._MessageAppender, "VERSIONS", ("0.0.",))
+    monkeypatch.setattr(runner.log.mcap_file._MessageAppender, "VERSIONS", ("0.0.",))
     rows = make_rows(1200)
     write(tmp_path / "sync.mcap", rows, background=False)
     write(tmp_path / "bg.mcap", rows, background=True, start_method="fork")
@@ -384,7 +387,7 @@ def test_error_in_the_writer_is_reported_with_its_text(tmp_path, monkeypatch):
     def disk_full(self, times, seqs, rows):
         raise OSError(28, "No space left on device")
 
-    monkeypatch.setattr(runner.log.writer._McapFile, "write_rows", disk_full)
+    monkeypatch.setattr(runner.log.mcap_file.McapFile, "write_rows", disk_full)
     path = tmp_path / "full.mcap"
     log = open_log(path, background=True, start_method="fork")
     pid = log.writer_pid
@@ -400,7 +403,7 @@ def test_error_in_the_writer_is_reported_with_its_text(tmp_path, monkeypatch):
 
 @needs_linux
 def test_stopped_writer_times_out(tmp_path, monkeypatch):
-    monkeypatch.setattr(runner.log.writer, "_WRITER_TIMEOUT", 0.5)
+    monkeypatch.setattr(runner.log.writer_process, "_WRITER_TIMEOUT", 0.5)
     path = tmp_path / "stopped.mcap"
     log = open_log(path, background=True)
     pid = log.writer_pid
