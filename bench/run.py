@@ -129,7 +129,7 @@ def engine_variant(name: str, engine: str | None, log_dir: Path | None) -> Varia
 
 
 def compiled_step_variants() -> list[Variant]:
-    """Rows for the bare compiled step (runner/compile.py), one per backend: python and numba.
+    """Rows for the bare compiled step (runner/engine/compile.py), one per backend: python and numba.
 
     ``compile_step(plan)`` (python) and ``runner.engine.numba_step.compile_numba(plan)``
     (numba) for a batch-1 plan of ``runner.engine.plan.compile_plan`` both return a

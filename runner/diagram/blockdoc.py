@@ -56,7 +56,7 @@ def describe_blocks(names: list[str] | None = None, markdown: bool = False) -> s
 def reference_page() -> str:
     """The text of docs/blocks.md."""
     return ("# Block library\n\nGenerated from the block classes by `python -m runner.diagram.blockdoc > docs/blocks.md`"
-            " (`runner blocks` prints the same); `tests/test_blockdoc.py` checks it is current.\n\n"
+            " (`runner blocks` prints the same); `tests/diagram/test_blockdoc.py` checks it is current.\n\n"
             + describe_blocks(markdown=True) + "\n")
 
 

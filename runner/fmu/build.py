@@ -89,7 +89,7 @@ UNITS = {
 }
 
 DEFAULT_EXPERIMENT = {"startTime": "0.0", "stopTime": "10.0", "stepSize": "0.01"}
-GENERATION_TOOL = "fmu-runner (runner/fmu_build.py)"
+GENERATION_TOOL = "fmu-runner (runner/fmu/build.py)"
 LOG_CATEGORY = ("logStatusError", "errors: calls not allowed now, bad values, a non-finite state")
 
 
@@ -239,7 +239,7 @@ def _build_one(cc, headers: Path, objects: dict, name: str, version: str, work: 
     for var in table["variables"]:
         if var["unit"] and var["unit"] not in UNITS:
             raise BuildError(f"{name}: unit '{var['unit']}' of '{var['name']}' has no SI definition in "
-                             "runner/fmu_build.py UNITS")
+                             "runner/fmu/build.py UNITS")
     library = folder / f"{name}{fmpy.sharedLibraryExtension}"
     linked = [objects[WRAPPERS[version]], *(objects[s] for s in CORE_SOURCES), model]
     _run([*cc, "-shared", *map(str, linked), "-o", str(library), "-lm"], f"linking {what}")

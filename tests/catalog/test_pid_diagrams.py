@@ -17,7 +17,6 @@ Two kinds of checks:
 from __future__ import annotations
 
 import json
-import shutil
 import subprocess
 import sys
 from pathlib import Path
@@ -223,8 +222,10 @@ def test_vtol_mixing_inverts_total_force_and_torque():
 
 
 def runner_command() -> list[str]:
-    exe = shutil.which("runner")
-    return [exe] if exe else [sys.executable, "-m", "runner.cli"]
+    """The console script installed beside this Python (the one a user runs), as a subprocess."""
+    exe = Path(sys.executable).with_name("runner")
+    assert exe.is_file(), f"no `runner` console script beside {sys.executable}: install the project (pip install -e .)"
+    return [str(exe)]
 
 
 def run(study: str, out: Path, *sets: str):
