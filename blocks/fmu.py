@@ -14,8 +14,8 @@ Port spelling
 -------------
 A port name must match ``[A-Za-z_][A-Za-z0-9_]*``; FMI names may contain dots,
 array subscripts and anything else. The spelling is a bijection, so a port
-name always gives back its variable (:func:`variable_name` inverts
-:func:`port_name`):
+name always gives back its variable (:func:`blocks.fmu_variables.variable_name`
+inverts :func:`blocks.fmu_variables.port_name`):
 
 * A *structured* name, identifiers joined by ``.``, each optionally
   subscripted with integers (``[1]``, ``[2,3]``), where an identifier starts
@@ -80,161 +80,15 @@ reuse the instance.
 from __future__ import annotations
 
 import ctypes
-import difflib
-import itertools
 import math
-import re
-from collections import deque
 from pathlib import Path
 
 import numpy as np
 
 from blocks.base import BlockError, DiscreteBlock, Param, StepError, rk4
-
-# -- port spelling ------------------------------------------------------------------
-
-_IDENT = r"[A-Za-z](?:[A-Za-z0-9]|_(?=[A-Za-z0-9]))*"
-_SUBSCRIPT = r"\[[0-9]+(?:,[0-9]+)*\]"
-_STRUCTURED = re.compile(rf"{_IDENT}(?:{_SUBSCRIPT})?(?:\.{_IDENT}(?:{_SUBSCRIPT})?)*")
-_PORT = re.compile(r"[A-Za-z_][A-Za-z0-9_]*")
-
-
-def is_port_type(fmi_major: int, variable_type: str) -> bool:
-    """Whether an input/output of this FMI type becomes a port (String, Binary, Clock do not)."""
-    return variable_type in (_FMI3_GROUPS if fmi_major >= 3 else _FMI2_GROUPS)
-
-
-def port_name(variable: str) -> str:
-    """The port spelling of FMI variable name ``variable`` (see the module docstring)."""
-    if _STRUCTURED.fullmatch(variable):
-        parts = []
-        for part in variable.split("."):
-            ident, _, sub = part.partition("[")
-            parts.append(ident)
-            if sub:
-                parts.append(sub[:-1].replace(",", "_"))
-        return "__".join(parts)
-    return "_" + variable.encode("utf-8").hex()
-
-
-def variable_name(port: str) -> str:
-    """The FMI variable name whose port spelling is ``port`` (inverse of :func:`port_name`)."""
-    if not _PORT.fullmatch(port):
-        raise ValueError(f"'{port}' is not a port name")
-    if port.startswith("_"):
-        return bytes.fromhex(port[1:]).decode("utf-8")
-    name = ""
-    for part in port.split("__"):
-        if part[:1].isdigit():
-            name += "[" + part.replace("_", ",") + "]"
-        else:
-            name += ("." if name else "") + part
-    return name
-
-
-# -- FMI type groups ----------------------------------------------------------------
-
-# variable type -> (group name, ctypes element type); one get/set call per group
-_FMI2_GROUPS = {
-    "Real": ("Real", ctypes.c_double),
-    "Integer": ("Integer", ctypes.c_int),
-    "Enumeration": ("Integer", ctypes.c_int),
-    "Boolean": ("Boolean", ctypes.c_int),
-}
-_FMI3_GROUPS = {
-    "Float64": ("Float64", ctypes.c_double),
-    "Float32": ("Float32", ctypes.c_float),
-    "Int8": ("Int8", ctypes.c_int8),
-    "UInt8": ("UInt8", ctypes.c_uint8),
-    "Int16": ("Int16", ctypes.c_int16),
-    "UInt16": ("UInt16", ctypes.c_uint16),
-    "Int32": ("Int32", ctypes.c_int32),
-    "UInt32": ("UInt32", ctypes.c_uint32),
-    "Int64": ("Int64", ctypes.c_int64),
-    "UInt64": ("UInt64", ctypes.c_uint64),
-    "Enumeration": ("Int64", ctypes.c_int64),
-    "Boolean": ("Boolean", ctypes.c_bool),
-}
-_REAL_TYPES = {"Real", "Float64", "Float32"}
-_STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
-_STATUS_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal")
-
-
-class _Group:
-    """Value references and a value buffer for one FMI type, for one get or set call."""
-
-    def __init__(self, name: str, ctype, variables: list, widths: list[int]):
-        self.name = name
-        self.ctype = ctype
-        # an FMI 3.0 array is one value reference carrying `width` values
-        vrs = [var.valueReference for var in variables]
-        self.nvr = len(vrs)
-        self.n = sum(widths)
-        self.vr = (ctypes.c_uint * self.nvr)(*vrs)
-        self.values = (ctype * max(self.n, 1))()
-        self.view = np.ctypeslib.as_array(self.values)[: self.n]
-        bounds = np.cumsum([0] + widths)
-        self.slices = [slice(int(a), int(b)) for a, b in zip(bounds[:-1], bounds[1:])]
-        self.discrete = False
-        self.get = self.set = None
-
-    def bind(self, fmu, fmi3: bool) -> None:
-        """Bind the get/set calls to a live instance (after each instantiate).
-
-        They call the library's functions directly (fmpy set their argument
-        types) and return the FMI status, which :meth:`FMU._call` checks.
-        """
-        prefix = "fmi3" if fmi3 else "fmi2"
-        self.get_name, self.set_name = f"{prefix}Get{self.name}", f"{prefix}Set{self.name}"
-        getter = getattr(fmu.dll, self.get_name)
-        setter = getattr(fmu.dll, self.set_name)
-        comp, vr, nvr, values, n = fmu.component, self.vr, self.nvr, self.values, self.n
-        if fmi3:
-            self.get = lambda: getter(comp, vr, nvr, values, n)
-            self.set = lambda: setter(comp, vr, nvr, values, n)
-        else:
-            self.get = lambda: getter(comp, vr, nvr, values)
-            self.set = lambda: setter(comp, vr, nvr, values)
-
-
-# -- the FMU's log ------------------------------------------------------------------
-
-_SINKS: dict[int, deque] = {}
-_ENV_IDS = itertools.count(1)
-_FMI2_LOGGER = None
-
-
-def _fmi2_log(env, instance_name, status, category, message) -> None:
-    sink = _SINKS.get(env or 0)
-    text = (message or b"").decode("utf-8", "replace")
-    if sink is None:
-        # an instance created with fmpy's default callbacks: behave like fmpy
-        label = _STATUS[status].upper() if 0 <= status < len(_STATUS) else str(status)
-        print(f"[{label}] {text}")
-        return
-    sink.append((status, text))
-
-
-def _fmi2_callbacks(env_id: int):
-    """A callbacks struct whose logger files messages under ``env_id``.
-
-    fmpy's native proxy formats the variadic FMI 2.0 log message, but it keeps
-    one Python logger for the whole process; that logger is this module's
-    dispatcher, which routes by the component environment each instance got.
-    """
-    global _FMI2_LOGGER
-    from fmpy.fmi2 import defaultCallbacks, fmi2CallbackFunctions, fmi2CallbackLoggerTYPE
-    from fmpy.logging import addLoggerProxy
-
-    if _FMI2_LOGGER is None:
-        _FMI2_LOGGER = fmi2CallbackLoggerTYPE(_fmi2_log)
-    callbacks = fmi2CallbackFunctions()
-    callbacks.logger = _FMI2_LOGGER
-    callbacks.allocateMemory = defaultCallbacks.allocateMemory
-    callbacks.freeMemory = defaultCallbacks.freeMemory
-    callbacks.componentEnvironment = env_id
-    addLoggerProxy(ctypes.byref(callbacks))
-    return callbacks
+from blocks.fmu_logging import _STATUS, _debug_logging, _drop_sink, _fmi2_callbacks, _fmi3_logger, _log_text, _new_sink
+from blocks.fmu_variables import (_FMI2_GROUPS, _FMI3_GROUPS, _REAL_TYPES, _check_start_values, _make_groups,
+                                  _suggest, _unit, _width, port_name)
 
 
 class FMU(DiscreteBlock):
@@ -331,7 +185,7 @@ class FMU(DiscreteBlock):
             raise BlockError("parameter 'divergence_limit' must be positive", param="divergence_limit")
         self._by_name = {v.name: v for v in md.modelVariables}
         self._declare_ports(md)
-        self._start = self._check_start_values(self.p["start_values"])
+        self._start = _check_start_values(self.p["start_values"], self._by_name, self._label)
         if not self._me:
             self._check_step_size(md)
         self._declare_feedthrough(md)
@@ -379,21 +233,6 @@ class FMU(DiscreteBlock):
             self.declare_input(port_name(var.name), _width(var), _unit(var), var.description or "")
         for var in outputs:
             self.declare_output(port_name(var.name), _width(var), _unit(var), var.description or "")
-
-    def _check_start_values(self, values) -> list[tuple]:
-        if values is None:
-            values = {}
-        if not isinstance(values, dict):
-            raise BlockError("parameter 'start_values' must be an object {variable: value}", param="start_values")
-        checked = []
-        for name, value in values.items():
-            var = self._by_name.get(name)
-            if var is None:
-                raise BlockError(f"unknown variable '{name}' in start_values of FMU '{self._label}'"
-                                 + _suggest(name, list(self._by_name)), param="start_values")
-            _check_settable(var)
-            checked.append((var, _coerce_start(var, value)))
-        return checked
 
     def _check_step_size(self, md) -> None:
         cs = md.coSimulation
@@ -446,15 +285,13 @@ class FMU(DiscreteBlock):
         except FMUFileError as exc:
             raise BlockError(str(exc), param="path") from None
         self._build_groups()
-        self._log = deque(maxlen=50)
-        self._env_id = next(_ENV_IDS)
-        _SINKS[self._env_id] = self._log
+        self._env_id, self._log = _new_sink()
         self._instantiate()
         self._start_run()
 
     def _build_groups(self) -> None:
-        self._in_groups, self._in_map = self._make_groups(self._in_vars, split_discrete=self._me)
-        self._out_groups, self._out_map = self._make_groups(self._out_vars, split_discrete=False)
+        self._in_groups, self._in_map = _make_groups(self._groups_table(), self._in_vars, split_discrete=self._me)
+        self._out_groups, self._out_map = _make_groups(self._groups_table(), self._out_vars, split_discrete=False)
         self._has_feedthrough = bool(self.feedthrough)
         # the real outputs' positions in the output tuple and their port names, one per value
         self._real_outputs = [i for i, (_, _, var) in enumerate(self._out_map) if var.type in _REAL_TYPES]
@@ -463,53 +300,17 @@ class FMU(DiscreteBlock):
             name = port_name(self._out_map[i][2].name)
             self._real_output_names += [name] * self.out_width[name]
 
-    def _make_groups(self, variables: list, split_discrete: bool):
-        """One :class:`_Group` per FMI type (model exchange: discrete inputs apart).
-
-        Returns the groups and, per variable in order, ``(group, slice, variable)``.
-        """
-        table = self._groups_table()
-        members: dict[tuple, list] = {}
-        keys = []
-        for var in variables:
-            gname, _ = table[var.type]
-            discrete = split_discrete and (var.type not in _REAL_TYPES or var.variability == "discrete")
-            keys.append((gname, discrete))
-            members.setdefault((gname, discrete), []).append(var)
-        groups = {}
-        for (gname, discrete), vs in members.items():
-            group = _Group(gname, table[vs[0].type][1], vs, [_width(v) for v in vs])
-            group.discrete = discrete
-            groups[(gname, discrete)] = group
-        mapping = []
-        for var, key in zip(variables, keys):
-            index = next(j for j, v in enumerate(members[key]) if v is var)
-            mapping.append((groups[key], groups[key].slices[index], var))
-        return list(groups.values()), mapping
-
     def _instantiate(self) -> None:
         kwargs = dict(guid=self._md.guid, unzipDirectory=str(self._unzipdir),
                       modelIdentifier=self._model_identifier,
                       instanceName=self.p["instance_name"] or self.name)
-        # Log what explains a failure, not every call: an FMI 2.0 FMU that declares
-        # the standard status categories gets those (OpenModelica logs each call
-        # otherwise); an FMI 3.0 FMU logs all its categories (PythonFMU3 files
-        # its errors under no category); other FMI 2.0 FMUs log at their default.
-        categories = [c.name for c in self._md.logCategories if c.name in _STATUS_CATEGORIES]
-        if self._fmi3:
-            categories = []
-        logging_on = self._fmi3 or bool(categories)
+        logging_on, categories = _debug_logging(self._md, self._fmi3)
         try:
             if self._fmi3:
                 from fmpy.fmi3 import FMU3Slave
 
                 fmu = FMU3Slave(**kwargs)
-                log = self._log
-
-                def log_message(env, status, category, message):
-                    log.append((status, (message or b"").decode("utf-8", "replace")))
-
-                fmu.instantiate(loggingOn=logging_on, logMessage=log_message)
+                fmu.instantiate(loggingOn=logging_on, logMessage=_fmi3_logger(self._log))
             else:
                 from fmpy.fmi2 import FMU2Model, FMU2Slave
 
@@ -599,7 +400,8 @@ class FMU(DiscreteBlock):
         the parameter). A sweep calls it between runs instead of finalize +
         initialize.
         """
-        self._start = self._check_start_values({**(self.p["start_values"] or {}), **(start_values or {})})
+        self._start = _check_start_values({**(self.p["start_values"] or {}), **(start_values or {})},
+                                          self._by_name, self._label)
         if self._fmu is None:
             raise StepError(self._message("reset() before initialize() or after finalize()", None))
         self._log.clear()
@@ -610,9 +412,7 @@ class FMU(DiscreteBlock):
             self._state = "instantiated"
         except Exception:
             self._release()
-            self._log = deque(maxlen=50)
-            self._env_id = next(_ENV_IDS)
-            _SINKS[self._env_id] = self._log
+            self._env_id, self._log = _new_sink()
             self._instantiate()
         self._start_run()
 
@@ -839,99 +639,8 @@ class FMU(DiscreteBlock):
                     except Exception:  # cleanup of a failed instance: nothing left to report
                         pass
         if getattr(self, "_env_id", None) is not None:
-            _SINKS.pop(self._env_id, None)
+            _drop_sink(self._env_id)
             self._env_id = None
-
-
-def _width(var) -> int:
-    return int(np.prod(var.shape)) if var.shape else 1
-
-
-def _unit(var) -> str:
-    if var.unit:
-        return var.unit
-    if var.declaredType is not None and var.declaredType.unit:
-        return var.declaredType.unit
-    return ""
-
-
-def _suggest(name: str, names: list[str]) -> str:
-    close = difflib.get_close_matches(name, names, n=3, cutoff=0.5)
-    if close:
-        return f" (did you mean {', '.join(repr(c) for c in close)}?)"
-    return " (`runner fmu info FMU` lists its variables)"
-
-
-def _check_settable(var) -> None:
-    c, v, i = var.causality, var.variability, var.initial
-    if v == "constant":
-        raise BlockError(f"start value for '{var.name}': it is a constant (variability=\"constant\") "
-                         "and cannot be set", param="start_values")
-    if c == "structuralParameter":
-        raise BlockError(f"start value for '{var.name}': structural parameters cannot be set "
-                         "by the FMU block", param="start_values")
-    if c == "independent":
-        raise BlockError(f"start value for '{var.name}': it is the independent variable (time)",
-                         param="start_values")
-    if c == "input" or i in ("exact", "approx"):
-        if var.type in ("Binary", "Clock"):
-            raise BlockError(f"start value for '{var.name}': {var.type} variables cannot be set "
-                             "by the FMU block", param="start_values")
-        return
-    raise BlockError(
-        f"start value for '{var.name}': the FMU computes it (causality=\"{c}\", variability=\"{v}\", "
-        f"initial=\"{i}\"); only parameters, inputs and variables with initial=\"exact\" or \"approx\" "
-        "can be set", param="start_values")
-
-
-def _coerce_start(var, value):
-    """The start value as the Python type fmpy's setter for ``var`` expects."""
-    width = _width(var)
-    items = value if isinstance(value, list) else [value]
-    if isinstance(value, list) and len(items) != width or not isinstance(value, list) and width != 1:
-        raise BlockError(f"start value for '{var.name}' must have {width} element(s), got {len(items)}",
-                         param="start_values")
-    out = [_coerce_one(var, item) for item in items]
-    return out if isinstance(value, list) else out[0]
-
-
-def _coerce_one(var, value):
-    t = var.type
-
-    def bad(expected):
-        return BlockError(f"start value for '{var.name}' ({t}) must be {expected}, got {value!r}",
-                          param="start_values")
-
-    if t == "String":
-        if not isinstance(value, str):
-            raise bad("a string")
-        return value
-    if t == "Boolean":
-        if isinstance(value, (bool, np.bool_)) or value in (0, 1):
-            return bool(value)
-        raise bad("true or false")
-    if t == "Enumeration" and isinstance(value, str):
-        items = var.declaredType.items if var.declaredType is not None else []
-        for item in items:
-            if item.name == value:
-                return int(item.value)
-        raise bad("an item of " + (", ".join(item.name for item in items) or "its enumeration"))
-    if isinstance(value, (bool, np.bool_)) or not isinstance(value, (int, float, np.integer, np.floating)):
-        raise bad("a number")
-    if t in _REAL_TYPES:
-        return float(value)
-    if not float(value).is_integer():
-        raise bad("an integer")
-    return int(value)
-
-
-def _log_text(log) -> str:
-    """The FMU's last warning-or-worse log messages as one line ("" if none)."""
-    serious = [m for status, m in log if status >= 1 and m.strip()]
-    text = " | ".join(" ".join(m.split()) for m in serious[-5:])
-    if len(text) > 600:
-        text = text[:597] + "..."
-    return f"; FMU log: {text}" if text else ""
 
 
 def _build_hint(path: Path) -> str:

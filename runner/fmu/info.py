@@ -16,7 +16,7 @@ _CAUSALITY_ORDER = ("input", "output", "parameter", "calculatedParameter", "stru
                     "independent", "local")
 def fmu_info_text(path: str | os.PathLike) -> str:
     """The report of ``runner fmu info``; raises FMUFileError for an unusable file."""
-    from blocks.fmu import is_port_type, port_name
+    from blocks.fmu_variables import is_port_type, port_name
 
     path = Path(path)
     md = read_description(path)

@@ -23,7 +23,9 @@ from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
 from blocks.base import BlockError, StepError
-from blocks.fmu import FMU, _log_text, port_name, variable_name
+from blocks.fmu import FMU
+from blocks.fmu_logging import _log_text
+from blocks.fmu_variables import port_name, variable_name
 from blocks import fmu_archive as fmu_cache
 from blocks.fmu_archive import FMUFileError, check_archive, extract, unsafe_entry
 from blocks.fmu_archive import check_platform

@@ -1,4 +1,4 @@
-"""The design-study plants built as FMUs (runner/fmu_build.py, fmus/src).
+"""The design-study plants built as FMUs (runner/fmu/build.py, fmus/src).
 
 Built once per session into a temporary folder with the C compiler this
 machine has. Checked: every FMU passes fmpy's validator and runs in
@@ -302,7 +302,7 @@ def test_parameter_start_values_change_the_response_like_the_native_parameter(bu
 
 
 def design_study_rhs(model: str):
-    """x' = f(x, u) written from /work/shared/design-studies.md (mass matrices solved numerically)."""
+    """x' = f(x, u) written from the book's equations of motion (mass matrices solved numerically)."""
     if model == "Arm":
         m, l, b, g = 0.5, 0.3, 0.01, 9.8
 

@@ -239,7 +239,7 @@ def test_bad_fmu_fails_validation_with_one_line(kind, start_values, message, thi
 def test_fmu_info_command_line(thirdparty_fmus):
     proc = cli("fmu", "info", thirdparty_fmus / "Mass_Damper.fmu")
     if "invalid choice: 'info'" in proc.stderr:
-        pytest.skip("`runner fmu info` is not wired into runner/cli.py yet")
+        pytest.skip("`runner fmu info` is not wired into runner/cli/main.py yet")
     assert proc.returncode == 0, proc.stderr
     assert "runs here     yes (linux64 binary)" in proc.stdout.splitlines()
     proc = cli("fmu", "info", thirdparty_fmus / "no_such.fmu")
