@@ -22,7 +22,8 @@ def cmd_info(args) -> int:
     from runner.log.reader import describe
 
     try:
-        print(describe(path))
+        text = describe(path)
     except Exception as exc:  # the mcap reader raises several types for a file that is not MCAP
         raise InputError(f"{path}: not a readable MCAP log ({type(exc).__name__}: {exc})") from None
+    print(text)  # a closed pipe (`runner info LOG | head`) is not a bad file: main() ends quietly
     return EXIT_OK

@@ -206,3 +206,14 @@ def test_compile_flag_runs_numba_where_it_can_else_the_python_step(tmp_path):
     proc = cli("run", path, "--compile", "--no-log", "--t-final", "5", "--allow-user-blocks", cwd=tmp_path)
     assert proc.returncode == 0, proc.stderr
     assert "compiled engine; without a compiled form, run as numpy: half" in proc.stdout.splitlines()[0]
+
+
+def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
+    """`runner info LOG | head`: the reader leaving early is not a bad log (exit 0, nothing on stderr)."""
+    out = tmp_path / "p.mcap"
+    assert cli("run", small_loop(tmp_path, t_final=0.5), "-o", out, "--quiet").returncode == 0
+    proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "info", str(out)], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE)
+    proc.stdout.close()  # before the command prints: its first write meets a closed pipe
+    stderr = proc.stderr.read().decode()
+    assert proc.wait(timeout=60) == 0 and stderr == ""
