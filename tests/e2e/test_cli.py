@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 import runner
 from runner.cli.run import ProgressBar
 from tests.e2e.python_block import flagship_with_a_python_block
-from tests.partial_log import wait_for_messages
+from tests.waiting import wait_for_messages
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"

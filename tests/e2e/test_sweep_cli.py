@@ -18,6 +18,7 @@ import numpy as np
 import pytest
 
 from runner import read_log
+from tests.waiting import wait_until
 from runner.analysis.sweep import SweepSpec, run_sweep
 from runner.analysis.sweep_design import parse_vary
 from tests.e2e.python_block import flagship_with_a_python_block
@@ -145,11 +146,11 @@ def scheduler_with_workers(tmp_path, n: int) -> tuple[str, list[subprocess.Popen
     procs = [start([sys.executable, "-m", "distributed.cli.dask_scheduler", "--host", "127.0.0.1", "--port", "0",
                     "--no-dashboard", "--scheduler-file", str(info)])]
     try:
-        deadline = time.monotonic() + 60
-        while not info.exists() or not info.read_text().strip():
+        def written() -> bool:
             assert procs[0].poll() is None, "the scheduler exited"
-            assert time.monotonic() < deadline, "the scheduler did not start within 60 s"
-            time.sleep(0.2)
+            return info.exists() and bool(info.read_text().strip())
+
+        assert wait_until(written), "the scheduler did not write its address within 60 s"
         address = json.loads(info.read_text())["address"]
         assert address.startswith("tcp://127.0.0.1:")
         procs += [start([sys.executable, "-m", "distributed.cli.dask_worker", address, "--nthreads", "1",

@@ -31,7 +31,7 @@ import runner.log.writer_process
 from runner.log.reader import read_log
 from runner.log.writer import ChannelSpec, LogWriterError, McapLog
 from tests.mcap_independent import read_mcap
-from tests.partial_log import wait_for_messages
+from tests.waiting import wait_for_messages, wait_until
 from tests.log.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -59,15 +59,6 @@ def process_gone(pid: int) -> bool:
     except FileNotFoundError:
         return True
     return stat[stat.rindex(")") + 2] == "Z"
-
-
-def wait_until(condition, timeout: float = 20.0) -> bool:
-    deadline = time.monotonic() + timeout
-    while time.monotonic() < deadline:
-        if condition():
-            return True
-        time.sleep(0.02)
-    return condition()
 
 
 def children_of(pid: int) -> list[int]:
@@ -247,7 +238,7 @@ def test_keyboard_interrupt_in_with_block_finishes_through_the_writer(tmp_path, 
 
 
 SCRIPT = textwrap.dedent("""
-    import sys, time
+    import sys
     import numpy as np
     from runner.log.writer import ChannelSpec, McapLog
 
@@ -260,8 +251,6 @@ SCRIPT = textwrap.dedent("""
             while True:
                 log.append(k, k * 0.01, np.array([k, 2.0 * k, -1.0 * k]))
                 k += 1
-                if k % 1000 == 0:
-                    time.sleep(0.02)  # a simulation's pace, which the writer keeps up with
 
     if __name__ == "__main__":
         main(sys.argv[1], sys.argv[2])
@@ -270,11 +259,12 @@ SCRIPT = textwrap.dedent("""
 
 @needs_linux
 @pytest.mark.parametrize("start_method", METHODS)
-@pytest.mark.parametrize("delay", [0.0, 0.5])
-def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_method, delay):
+@pytest.mark.parametrize("when", ["starting", "writing"])
+def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_method, when):
     """SIGINT to every process of the group, as a terminal's Ctrl-C: the writer ignores it,
-    the simulation's process finishes the file through it. delay 0: while the writer process
-    is still starting (a spawned one is importing)."""
+    the simulation's process finishes the file through it. "starting": while the writer
+    process is still starting (a spawned one is importing); "writing": once the log holds
+    messages."""
     script = tmp_path / "script.py"
     script.write_text(SCRIPT)
     path = tmp_path / "ctrl_c.mcap"
@@ -283,7 +273,8 @@ def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_metho
                             start_new_session=True)
     try:
         writer = int(proc.stdout.readline())
-        time.sleep(delay)
+        if when == "writing":
+            wait_for_messages(Path(f"{path}.part"), 2 * 1000, proc)
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -299,7 +290,7 @@ def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_metho
     np.testing.assert_array_equal(log["b.y"], np.stack([2.0 * np.arange(n), -np.arange(n)], axis=1))
     with open(path, "rb") as f:
         assert sum(1 for _ in make_reader(f, validate_crcs=True).iter_messages()) == 2 * n
-    if n:  # delay 0 may stop it before the first step; see the zero-step case above
+    if n:  # "starting" may stop it before the first step; see the zero-step case above
         assert read_mcap(path.read_bytes()).statistics["message_count"] == 2 * n
     assert wait_until(lambda: process_gone(writer))
 

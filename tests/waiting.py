@@ -1,0 +1,64 @@
+"""Waiting in tests for a condition, never for a fixed time.
+
+A test that sleeps a fixed time passes on a fast machine and fails on a loaded one;
+these helpers poll a condition instead, with a bound that only catches a stuck process
+(it is never a pace the test relies on).
+"""
+
+from __future__ import annotations
+
+import io
+import subprocess
+import time
+from pathlib import Path
+from typing import Callable
+
+from mcap.records import Message
+from mcap.stream_reader import StreamReader
+
+POLL = 0.02  # s between two looks at the condition
+
+
+def wait_until(condition: Callable[[], bool], timeout: float = 60.0) -> bool:
+    """Whether ``condition()`` became true within ``timeout`` seconds (it may raise to fail at once)."""
+    deadline = time.monotonic() + timeout
+    while not condition():
+        if time.monotonic() > deadline:
+            return condition()
+        time.sleep(POLL)
+    return True
+
+
+def messages_written(path: Path) -> int:
+    """Complete messages in an MCAP file that may still be growing (0 if it is not there).
+
+    Reads the records one by one up to the first one not yet whole, so a file whose
+    writer has not finished (no footer, a chunk half written) counts what it holds.
+    """
+    try:
+        data = path.read_bytes()
+    except FileNotFoundError:
+        return 0
+    count = 0
+    try:
+        for record in StreamReader(io.BytesIO(data)).records:
+            if isinstance(record, Message):
+                count += 1
+    except Exception:  # the record being written: the end of what is readable so far
+        pass
+    return count
+
+
+def wait_for_messages(path: Path, n: int, proc: subprocess.Popen, timeout: float = 120.0) -> int:
+    """Wait until ``path`` holds at least ``n`` messages while ``proc`` runs; the count reached.
+
+    Fails the test if ``proc`` exits first or ``timeout`` passes.
+    """
+    def enough() -> bool:
+        if proc.poll() is not None:
+            raise AssertionError(f"the run exited ({proc.returncode}) with {messages_written(path)} "
+                                 f"messages in {path.name}")
+        return messages_written(path) >= n
+
+    assert wait_until(enough, timeout), f"{path.name} held {messages_written(path)} < {n} messages after {timeout:g} s"
+    return messages_written(path)
