@@ -61,9 +61,9 @@ def imports_of(source: str, module: str, is_package: bool) -> set[str]:
             names = [a.name for a in node.names]
         elif isinstance(node, ast.ImportFrom):
             base = node.module or ""
-            if node.level:
-                anchor = package.split(".")[:len(package.split(".")) - node.level + 1]
-                base = ".".join(anchor + ([base] if base else []))
+            if node.level:  # `from ..x import y`: level 1 is the module's own package
+                parts = package.split(".")
+                base = ".".join(parts[:len(parts) - node.level + 1] + ([base] if base else []))
             # `from runner.engine import plan` imports the module runner.engine.plan
             names = [base] + [f"{base}.{a.name}" for a in node.names]
         else:
@@ -97,7 +97,9 @@ def layering_problems(files: dict[str, tuple[str, bool]]) -> list[str]:
             problems.append(f"{a} ({LAYERS[la]}) imports {b} ({LAYERS[lb]}), a higher layer")
     # a package's __init__ is imported before its modules, so it takes no part in a cycle
     # through them; a cycle is between modules
-    for cycle in sorted(nx.simple_cycles(graph)):
+    for cycle in nx.simple_cycles(graph):
+        i = cycle.index(min(cycle))  # the same text whichever module networkx starts from
+        cycle = cycle[i:] + cycle[:i]
         problems.append("import cycle: " + " -> ".join(cycle + cycle[:1]))
     return problems
 

@@ -137,15 +137,14 @@ def _write_and_report(result, out, fmt: str) -> None:
     table_text = _metric_table(result)
     if table_text:
         print(table_text)
+    failed = sum(1 for r in result.rows if r["status"] != "ok")
     for name, count in unsettled_counts(result).items():
         if count:
-            ran = sum(1 for r in result.rows if r["status"] == "ok")
-            print(f"{name}: {count} of {ran} samples did not settle within 2 % by t = {d.t_final:g} s "
+            print(f"{name}: {count} of {n - failed} samples did not settle within 2 % by t = {d.t_final:g} s "
                   "(settle percentiles over the others)")
     passed = result.pass_count
     spec_word = "met the declared spec" if d.responses else "ran to the end (no responses declared)"
     print(f"pass rate: {passed}/{n} ({passed / n:.1%}) {spec_word}")
-    failed = sum(1 for r in result.rows if r["status"] != "ok")
     if failed:
         print(f"{failed} sample{'s' if failed > 1 else ''} did not run to the end (status non-finite/error, "
               "excluded from the bands)")
