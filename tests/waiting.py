@@ -7,13 +7,12 @@ these helpers poll a condition instead, with a bound that only catches a stuck p
 
 from __future__ import annotations
 
-import io
 import subprocess
 import time
 from pathlib import Path
 from typing import Callable
 
-from mcap.records import Message
+from mcap.records import Message, MessageIndex
 from mcap.stream_reader import StreamReader
 
 POLL = 0.02  # s between two looks at the condition
@@ -29,22 +28,26 @@ def wait_until(condition: Callable[[], bool], timeout: float = 60.0) -> bool:
     return True
 
 
-def messages_written(path: Path) -> int:
+def messages_written(path: Path, enough: int | None = None) -> int:
     """Complete messages in an MCAP file that may still be growing (0 if it is not there).
 
     Reads the records one by one up to the first one not yet whole, so a file whose
-    writer has not finished (no footer, a chunk half written) counts what it holds.
+    writer has not finished (no footer, a chunk half written) counts what it holds. A
+    chunk's messages are counted from its message index, without decompressing it, and
+    the count stops once it reaches ``enough``: a look costs little however large the
+    file, so a busy machine still sees a run while it is running.
     """
-    try:
-        data = path.read_bytes()
-    except FileNotFoundError:
-        return 0
     count = 0
     try:
-        for record in StreamReader(io.BytesIO(data)).records:
-            if isinstance(record, Message):
-                count += 1
-    except Exception:  # the record being written: the end of what is readable so far
+        with open(path, "rb") as f:
+            for record in StreamReader(f, emit_chunks=True).records:
+                if isinstance(record, MessageIndex):
+                    count += len(record.records)
+                elif isinstance(record, Message):
+                    count += 1
+                if enough is not None and count >= enough:
+                    break
+    except Exception:  # not there yet, or the record being written: the end of what is readable so far
         pass
     return count
 
@@ -58,7 +61,7 @@ def wait_for_messages(path: Path, n: int, proc: subprocess.Popen, timeout: float
         if proc.poll() is not None:
             raise AssertionError(f"the run exited ({proc.returncode}) with {messages_written(path)} "
                                  f"messages in {path.name}")
-        return messages_written(path) >= n
+        return messages_written(path, n) >= n
 
     assert wait_until(enough, timeout), f"{path.name} held {messages_written(path)} < {n} messages after {timeout:g} s"
     return messages_written(path)
