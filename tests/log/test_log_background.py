@@ -238,7 +238,7 @@ def test_keyboard_interrupt_in_with_block_finishes_through_the_writer(tmp_path, 
 
 
 SCRIPT = textwrap.dedent("""
-    import sys
+    import signal, sys
     import numpy as np
     from runner.log.writer import ChannelSpec, McapLog
 
@@ -247,10 +247,11 @@ SCRIPT = textwrap.dedent("""
         with McapLog(path, channels=channels, row_width=3, diagram_text="{}", diagram_name="s",
                      metadata={}, background=True, start_method=start_method) as log:
             print(log.writer_pid, flush=True)
-            k = 0
-            while True:
+            # a bounded run (the file's size does not depend on how fast the machine is),
+            # then the log stays open until the signal comes
+            for k in range(100_000):
                 log.append(k, k * 0.01, np.array([k, 2.0 * k, -1.0 * k]))
-                k += 1
+            signal.pause()
 
     if __name__ == "__main__":
         main(sys.argv[1], sys.argv[2])
