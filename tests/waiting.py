@@ -65,3 +65,46 @@ def wait_for_messages(path: Path, n: int, proc: subprocess.Popen, timeout: float
 
     assert wait_until(enough, timeout), f"{path.name} held {messages_written(path)} < {n} messages after {timeout:g} s"
     return messages_written(path)
+
+
+STEP_MARKER = '''
+from pathlib import Path
+
+from blocks.base import FunctionBlock, Param
+
+
+class StepMarker(FunctionBlock):
+    """Test block: creates the file ``path`` at the first sample with t >= ``t_mark``."""
+
+    parameters = {"path": Param("", "", "file to create", kind="str"),
+                  "t_mark": Param(1.0, "s", "time of the mark")}
+
+    def setup(self):
+        self.declare_input("in")
+
+    def output(self, t, u):
+        if t >= self.p["t_mark"] and not Path(self.p["path"]).exists():
+            Path(self.p["path"]).write_text(repr(t))
+        return ()
+'''
+
+
+def step_marker(folder: Path, t_mark: float) -> tuple[dict, Path]:
+    """A user block (module written into ``folder``, beside the diagram) and the file it
+    creates once the run reaches ``t_mark``: the run has taken its steps up to there.
+
+    The block type needs ``--allow-user-blocks``; it has no output, so no log channel.
+    """
+    (folder / "step_marker.py").write_text(STEP_MARKER)
+    mark = folder / "step_marker.mark"
+    return {"type": "step_marker:StepMarker", "params": {"path": str(mark), "t_mark": t_mark}}, mark
+
+
+def wait_for_file(path: Path, proc: subprocess.Popen, timeout: float = 120.0) -> None:
+    """Wait until ``path`` exists while ``proc`` runs (fails if it exits first)."""
+    def there() -> bool:
+        if proc.poll() is not None:
+            raise AssertionError(f"the run exited ({proc.returncode}) before {path.name} appeared")
+        return path.exists()
+
+    assert wait_until(there, timeout), f"{path.name} did not appear within {timeout:g} s"

@@ -17,7 +17,7 @@ from mcap.reader import make_reader
 import runner
 from runner.cli.run import ProgressBar
 from tests.e2e.python_block import flagship_with_a_python_block
-from tests.waiting import wait_for_messages
+from tests.waiting import step_marker, wait_for_file
 
 ROOT = Path(__file__).resolve().parents[2]
 FLAGSHIP = ROOT / "diagrams" / "satellite_loopshape.json"
@@ -121,12 +121,13 @@ def test_simulation_error_exit_1_log_valid_up_to_failure(tmp_path):
 
 @pytest.mark.slow
 def test_sigint_leaves_finalized_log(tmp_path):
-    path = small_loop(tmp_path, t_final=5000.0)
+    marker, mark = step_marker(tmp_path, 1.0)
+    path = small_loop(tmp_path, t_final=5000.0, extra_blocks={"mark": marker}, extra_conn=[["r.out", "mark.in"]])
     out = tmp_path / "int.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(path), "-o", str(out), "--quiet"],
-                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    try:  # interrupted once the log holds 100 steps (four channels a step)
-        wait_for_messages(out.with_name(out.name + ".part"), 4 * 100, proc)
+    proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(path), "--allow-user-blocks", "-o",
+                             str(out), "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:  # interrupted once 100 steps are taken (the log on disk may trail them)
+        wait_for_file(mark, proc)
         proc.send_signal(signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:

@@ -31,7 +31,7 @@ import runner.log.writer_process
 from runner.log.reader import read_log
 from runner.log.writer import ChannelSpec, LogWriterError, McapLog
 from tests.mcap_independent import read_mcap
-from tests.waiting import wait_for_messages, wait_until
+from tests.waiting import step_marker, wait_for_file, wait_for_messages, wait_until
 from tests.log.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -296,31 +296,38 @@ def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_metho
     assert wait_until(lambda: process_gone(writer))
 
 
-def long_loop(tmp_path) -> Path:
+def long_loop(tmp_path) -> tuple[Path, Path]:
+    """10^7 steps (a run the interrupt always stops), and the file a step marker creates at
+    t = 10 s (step 1000).
+
+    The test waits for the mark, not for the log: the log on disk trails the steps (its
+    writer is a process of its own, starved on a loaded machine)."""
+    marker, mark = step_marker(tmp_path, 10.0)
     doc = {
-        "name": "long", "Ts": 0.01, "t_final": 2000.0, "seed": 1, "parameters": {"kp": 4.0},
+        "name": "long", "Ts": 0.01, "t_final": 1e5, "seed": 1, "parameters": {"kp": 4.0},
         "blocks": {"r": {"type": "Step", "params": {"amplitude": 1.0}},
                    "e": {"type": "Sum", "params": {"signs": "+-"}},
                    "k": {"type": "Gain", "params": {"K": "kp"}},
-                   "plant": {"type": "MassSpringDamper"}},
+                   "plant": {"type": "MassSpringDamper"}, "mark": marker},
         "connections": [["r.out", "e.in1"], ["plant.z", "e.in2"], ["e.out", "k.in"],
-                        ["k.out", "plant.F"]],
+                        ["k.out", "plant.F"], ["r.out", "mark.in"]],
     }
     path = tmp_path / "long.json"
     path.write_text(json.dumps(doc))
-    return path
+    return path, mark
 
 
 @needs_linux
 def test_runner_run_ctrl_c_to_the_group_gives_status_interrupted(tmp_path):
     out = tmp_path / "long.mcap"
-    proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(long_loop(tmp_path)),
+    diagram, mark = long_loop(tmp_path)
+    proc = subprocess.Popen([sys.executable, "-m", "runner.cli", "run", str(diagram), "--allow-user-blocks",
                              "-o", str(out), "--quiet"], cwd=ROOT, stdout=subprocess.PIPE,
                             stderr=subprocess.PIPE, text=True, start_new_session=True)
     try:
         assert wait_until(lambda: children_of(proc.pid), timeout=60), "no writer process started"
         writers = children_of(proc.pid)
-        wait_for_messages(out.with_name(out.name + ".part"), 4 * 1000, proc)  # four channels a step
+        wait_for_file(mark, proc)  # 1000 steps taken
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -331,7 +338,7 @@ def test_runner_run_ctrl_c_to_the_group_gives_status_interrupted(tmp_path):
     log = read_log(out)
     assert log.status == "interrupted"
     n = len(log.t)
-    assert 1000 <= n < 200001
+    assert 1000 <= n < 10_000_001
     assert log.metadata["run_status"]["steps"] == str(n)
     np.testing.assert_allclose(log.t, np.arange(n) * 0.01, rtol=0, atol=1e-9)
     assert read_mcap(out.read_bytes()).statistics["message_count"] == 4 * n
