@@ -18,6 +18,10 @@ engine knows a block only through this interface:
     The right-hand side of ``x' = f(t, x, u)`` with ``x`` of shape
     ``(batch, n_states)``. The engine integrates ``self.x`` over each sample
     period with the inputs held (RK4 with ``substeps`` substeps).
+``get_state() -> dict`` and ``set_state(state)``
+    A copy of everything a block carries from step k to k+1 (the attributes
+    named in ``state_attributes``), and its restoration: with every block's
+    state restored, step k runs again exactly (linearization perturbs it).
 
 Signals always carry a leading batch dimension, so one block instance runs a
 batch of parameter samples at once (Monte Carlo sweeps). A block's parameters
@@ -27,6 +31,7 @@ the loader checks names, presence and kinds before the block is constructed.
 
 from __future__ import annotations
 
+import copy
 from abc import ABC, abstractmethod
 from dataclasses import dataclass, field
 from typing import Any, ClassVar
@@ -319,6 +324,30 @@ class Block(ABC):
     #: Set to True by blocks that implement update().
     has_update: ClassVar[bool] = False
 
+    #: Attributes holding what the block carries from one step to the next (arrays,
+    #: a generator, None where unused); ``None`` for a block whose state cannot be
+    #: copied (an FMU), which :meth:`get_state` refuses. Values computed by
+    #: ``output`` for the same step's ``update`` are not state: ``output`` recomputes them.
+    state_attributes: ClassVar[tuple[str, ...] | None] = None
+
+    def get_state(self) -> dict[str, Any]:
+        """A deep copy of the block's state between steps, ``{attribute: value}``.
+
+        Restoring it with :meth:`set_state` before step k makes ``output`` and
+        ``update`` of step k return what they returned the first time, noise
+        draws included (a generator is copied with its position). Attributes
+        a configuration does not use (a reset input not declared) are left out.
+        Raises BlockError for a block without ``state_attributes``.
+        """
+        if self.state_attributes is None:
+            raise BlockError(f"{self.type_name()} blocks cannot save and restore their state")
+        return {name: copy.deepcopy(getattr(self, name)) for name in self.state_attributes if hasattr(self, name)}
+
+    def set_state(self, state: dict[str, Any]) -> None:
+        """Restore a state from :meth:`get_state` (copied, so one state restores many times)."""
+        for name, value in state.items():
+            setattr(self, name, copy.deepcopy(value))
+
     def update(self, t: float, u: list[np.ndarray]) -> None:
         """Advance discrete state; only called when ``has_update`` is True."""
 
@@ -330,12 +359,14 @@ class SourceBlock(Block):
     """A block without inputs: ``y = f(t)``."""
 
     kind = "source"
+    state_attributes = ()
 
 
 class FunctionBlock(Block):
     """A memoryless block: ``y = f(t, u)``; every input feeds every output."""
 
     kind = "function"
+    state_attributes = ()
 
 
 class DiscreteBlock(Block):
@@ -361,6 +392,7 @@ class ContinuousBlock(Block):
     kind = "continuous"
     feedthrough_default = False
     has_update = True
+    state_attributes = ("x",)
     common_parameters = {
         "substeps": Param(1, "", "RK4 substeps per sample period", kind="int"),
     }

@@ -154,6 +154,8 @@ class PID(DiscreteBlock):
                              f"width is {n}", param=name)
         return np.broadcast_to(value, (n,)).copy()
 
+    state_attributes = ("_integrator", "_derivative", "_error_d1", "_y_d1")
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         p = self.p
         n = self.out_width["u"]

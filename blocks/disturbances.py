@@ -148,6 +148,8 @@ class Noise(SourceBlock):
             raise BlockError(f"parameter 'width' is {width} but 'std'/'mean' have length {pw}", param="width")
         self.declare_output("out", width)
 
+    state_attributes = ("_rng",)
+
     def initialize(self, batch, rng) -> None:
         self._rng = rng
         self._shape = (batch, self.out_width["out"])

@@ -114,6 +114,8 @@ class Integrator(DiscreteBlock):
         if self.p["reset"]:
             self.declare_feedthrough("reset", "out")
 
+    state_attributes = ("_I", "_u_prev", "_reset_prev")
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         w = self.out_width["out"]
         self._x0 = _per_channel("x0", self.p["x0"], w)
@@ -207,6 +209,8 @@ class DirtyDerivative(DiscreteBlock):
         self.gain = (1 - self.beta) / self.Ts
         self.declare_input("in", description="signal to differentiate")
         self.declare_output("out", description="dirty derivative")
+
+    state_attributes = ("_y", "_u_prev")
 
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         w = self.out_width["out"]
@@ -316,6 +320,8 @@ class TransferFunction(DiscreteBlock):
             raise BlockError("parameter 'initial_output' needs a steady state, but the discretized system "
                              "has a pole at z = 1", param="initial_output") from None
         return x_unit[:, 0] / gain[0, 0]
+
+    state_attributes = ("x",)
 
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         w = self.out_width["out"]
@@ -445,6 +451,8 @@ class StateSpace(DiscreteBlock):
         if not self.sys.feedthrough:
             self.declare_no_feedthrough()
 
+    state_attributes = ("x",)
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         self.x = as_batch(self.sys.state_from_continuous(self.x0), batch, self.sys.n_states)
 
@@ -483,6 +491,8 @@ class UnitDelay(DiscreteBlock):
         self.declare_output("out")
         self.declare_no_feedthrough()
 
+    state_attributes = ("_x",)
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         w = self.out_width["out"]
         self._x = as_batch(_per_channel("x0", self.p["x0"], w), batch, w)
@@ -517,6 +527,7 @@ class ZeroOrderHold(DiscreteBlock):
     """
 
     has_update = False
+    state_attributes = ()
 
     def setup(self) -> None:
         self.declare_input("in")

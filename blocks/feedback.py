@@ -282,6 +282,8 @@ class StateFeedback(DiscreteBlock):
         check_input_widths(self, in_widths, self._why)
         return {"u": self.m}
 
+    state_attributes = ("_integrator", "_error_d1")
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         if self.p["integrator"]:
             self._integrator = np.zeros((batch, self.m_r))

@@ -364,6 +364,8 @@ class RateLimiter(DiscreteBlock):
         _check_in_width(w, self._pw, f"parameters of length {self._pw}")
         return {"out": self._pw}
 
+    state_attributes = ("_prev",)
+
     def initialize(self, batch, rng) -> None:
         width = self.out_width["out"]
         y0 = self.p["y0"]

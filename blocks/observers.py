@@ -100,6 +100,8 @@ class _LinearObserver(DiscreteBlock):
         check_input_widths(self, in_widths, {"u": f"B has {self.m} columns", "y": f"C has {self.q} rows"})
         return {port.name: port.width for port in self.output_ports}
 
+    state_attributes = ("_z", "_u_prev")
+
     def initialize(self, batch: int, rng: np.random.Generator) -> None:
         self._z = as_batch(self.z0, batch, self.z0.size)
         self._u_prev = as_batch(self.u0, batch, self.m)
