@@ -10,11 +10,12 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
-from typing import Callable
+from typing import Callable, Protocol
 
 import numpy as np
 
 from runner.diagram.load import Diagram, Port
+from runner.engine.compile import CHUNK_STEPS
 from runner.engine.loops import compiled_loop, step_loop
 from runner.engine.plan import Plan, compile_plan
 from runner.engine.select import choose_step
@@ -35,47 +36,109 @@ class RunResult:
     fallback: list[str] = field(default_factory=list)
 
 
+class Tap(Protocol):
+    """Something that watches ports over a run: ``feed(t, values)`` per chunk of steps.
+
+    ``values`` has shape ``(steps, batch, columns)``, the ports' columns concatenated in
+    ``ports`` order; the array is reused after the call, so a tap keeps a copy of what it
+    needs.
+    """
+
+    ports: list[Port]
+
+    def feed(self, t: np.ndarray, values: np.ndarray) -> None: ...
+
+
+class _Recording:
+    """The ``record`` ports' values, kept as the run goes (memory grows with the steps taken only)."""
+
+    def __init__(self, ports: list[Port]):
+        self.ports = ports
+        self.chunks: list[np.ndarray] = []
+
+    def feed(self, t: np.ndarray, values: np.ndarray) -> None:
+        self.chunks.append(values.copy())
+
+    def signals(self, plan: Plan, batch: int) -> dict[Port, np.ndarray]:
+        width = sum(plan.offsets[p][1] for p in self.ports)
+        rec = np.concatenate(self.chunks) if self.chunks else np.empty((0, batch, width))
+        out, col = {}, 0
+        for port in self.ports:
+            w = plan.offsets[port][1]
+            out[port] = rec[:, :, col:col + w]
+            col += w
+        return out
+
+
 def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = None, batch: int = 1,
              progress: Callable[[int], None] | None = None, progress_every: int = 0,
-             metadata: dict[str, str] | None = None, engine: str = "auto") -> RunResult:
+             metadata: dict[str, str] | None = None, engine: str = "auto",
+             taps: list[Tap] = ()) -> RunResult:
     """Compile and run ``diagram``, log to MCAP at ``log_path`` (if given), record ``record`` ports.
 
     ``engine`` picks the step loop (:func:`choose_step`): both give the same
     results (to rounding); the compiled one is many times faster for a
-    single run.
+    single run. ``taps`` (:class:`Tap`) see their ports' values chunk by chunk as the
+    run goes, so what they compute (response metrics, say) needs no stored signal.
 
     A SimulationError is returned in the result (status "error") with the log
     finalized up to the failing step; KeyboardInterrupt finalizes the log as
     "interrupted" and propagates.
     """
     record = list(dict.fromkeys(record or []))
+    recording = _Recording(record) if record else None
+    taps = [*taps, *([recording] if recording else [])]
+    tapped = list(dict.fromkeys(p for tap in taps for p in tap.ports))
     plan = compile_plan(diagram, batch)
     step = None
     try:
         n = plan.n_steps + 1
-        rec_cols = plan.columns(record)
-        rec = np.full((n, batch, len(rec_cols)), np.nan)
+        tap_cols = plan.columns(tapped)
+        # each tap's columns within the tapped ones
+        where = {}
+        col = 0
+        for port in tapped:
+            w = plan.offsets[port][1]
+            where[port] = np.arange(col, col + w)
+            col += w
+        picks = [np.concatenate([where[p] for p in tap.ports]) for tap in taps]
         # Before the log opens, so an engine that cannot run leaves no file; numba's
         # machine code is made (or loaded) at the first step, with the log open.
-        # without a log, the compiled rows need only the recorded columns
-        step = choose_step(plan, engine, rec_cols if log_path is None else None)
+        # without a log, the compiled rows need only the tapped columns
+        step = choose_step(plan, engine, tap_cols if log_path is None else None)
         log = _open_log(plan, log_path, metadata) if log_path is not None else None
         taken = 0
+        buffer = np.empty((CHUNK_STEPS, batch, len(tap_cols)))
+        held = 0  # steps in ``buffer`` not yet fed to the taps
+
+        def feed_taps(k0: int, values: np.ndarray) -> None:
+            t = (k0 + np.arange(len(values))) * diagram.Ts
+            for tap, pick in zip(taps, picks):
+                tap.feed(t, values[:, :, pick])
+
+        def flush() -> None:
+            nonlocal held
+            if held:
+                feed_taps(taken - held, buffer[:held])
+                held = 0
 
         class Sink:
             def __call__(self, k: int, t: float, S: np.ndarray) -> None:
-                nonlocal taken
+                nonlocal taken, held
                 taken = k + 1
-                if record:
-                    rec[k] = S[:, rec_cols]
+                if taps:
+                    buffer[held] = S[:, tap_cols]
+                    held += 1
+                    if held == CHUNK_STEPS:
+                        flush()
                 if log is not None:
                     log.append(k, t, S[0])
 
             def rows(self, k0: int, R: np.ndarray) -> None:
                 nonlocal taken
                 taken = k0 + len(R)
-                if record:
-                    rec[k0:taken, 0, :] = R if log is None else R[:, rec_cols]
+                if taps:
+                    feed_taps(k0, (R if log is None else R[:, tap_cols])[:, None, :])
                 if log is not None:
                     for i in range(len(R)):
                         log.append(k0 + i, (k0 + i) * diagram.Ts, R[i])
@@ -84,11 +147,14 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
 
         status, error = "ok", None
         try:
-            active = sink if (record or log is not None) else None
-            if step is None:
-                step_loop(plan, active, progress, progress_every)
-            else:
-                compiled_loop(plan, step, active, progress)
+            active = sink if (taps or log is not None) else None
+            try:
+                if step is None:
+                    step_loop(plan, active, progress, progress_every)
+                else:
+                    compiled_loop(plan, step, active, progress)
+            finally:
+                flush()
             if active is None:
                 taken = n
         except SimulationError as exc:
@@ -105,12 +171,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
             log.close(status=status, message=str(error) if error else "")
     finally:
         plan.finalize()
-    signals = {}
-    col = 0
-    for port in record:
-        w = plan.offsets[port][1]
-        signals[port] = rec[:taken, :, col:col + w]
-        col += w
+    signals = recording.signals(plan, batch) if recording else {}
     t = np.arange(taken) * diagram.Ts
     return RunResult(t, signals, taken, status, error, "interpreted" if step is None else step.engine,
                      [] if step is None else step.fallback)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import argparse
 import sys
 import time
+from itertools import accumulate
 from pathlib import Path
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
@@ -31,7 +32,7 @@ def add_run_command(subparsers, common: argparse.ArgumentParser) -> None:
 
 
 def cmd_run(args) -> int:
-    from runner.analysis.metrics import format_table, response_metrics, spec_failures
+    from runner.analysis.metrics import format_table, spec_failures
     from runner.simulation import simulate
 
     diagram = load_diagram(args)
@@ -40,11 +41,11 @@ def cmd_run(args) -> int:
         out = Path(args.output) if args.output else Path("runs") / f"{diagram.name}.mcap"
         if out.is_dir():
             raise InputError(f"output '{out}' is a directory")
-    record = [p for r in diagram.responses for p in (r.reference, r.output, r.effort) if p is not None]
+    taps = [] if args.quiet else [_ResponseTap(r, diagram) for r in diagram.responses]
     bar = None if args.quiet else ProgressBar(diagram.n_steps, diagram.Ts)
     start = time.perf_counter()
     try:
-        result = simulate(diagram, log_path=out, record=record, progress=bar, progress_every=max(diagram.n_steps // 200, 1),
+        result = simulate(diagram, log_path=out, taps=taps, progress=bar, progress_every=max(diagram.n_steps // 200, 1),
                           metadata={"overrides": ";".join(args.set),
                                                 "block_overrides": ";".join(args.set_block)}, engine=args.engine)
     finally:
@@ -60,11 +61,7 @@ def cmd_run(args) -> int:
         print(f"{diagram.name}: {result.steps} steps of {diagram.Ts:g} s to t = {result.t[-1]:g} s "
               f"in {elapsed:.2f} s ({us:.1f} us/step, {_engine_text(result)})")
         if diagram.responses:
-            metrics = [
-                response_metrics(r.name, result.t, _first(result.signals[r.reference]),
-                                 _first(result.signals[r.output]),
-                                 _first(result.signals[r.effort]) if r.effort else None, r.limit)
-                for r in diagram.responses]
+            metrics = [tap.tracker.result() for tap in taps]
             print(format_table(metrics))
             for r, m in zip(diagram.responses, metrics):
                 failures = spec_failures(m, r.tr, r.tolerance)
@@ -84,9 +81,20 @@ def _engine_text(result) -> str:
     return f"compiled engine; without a compiled form, run as numpy: {names}"
 
 
-def _first(signal):
-    """Batch row 0, first component: the scalar signal of a response."""
-    return signal[:, 0, 0]
+class _ResponseTap:
+    """A response's metrics as the run goes (:class:`~runner.simulation.Tap`): its signals'
+    first components, batch row 0, fed to a :class:`~runner.analysis.metrics.ResponseTracker`."""
+
+    def __init__(self, response, diagram):
+        from runner.analysis.metrics import ResponseTracker
+
+        self.ports = [p for p in (response.reference, response.output, response.effort) if p is not None]
+        widths = [diagram.blocks[b].out_width[q] for b, q in self.ports]
+        self._first = list(accumulate(widths[:-1], initial=0))
+        self.tracker = ResponseTracker(response.name, response.limit)
+
+    def feed(self, t, values):
+        self.tracker.feed(t, *(values[:, 0, c] for c in self._first))
 
 
 class ProgressBar:

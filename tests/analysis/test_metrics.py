@@ -97,3 +97,49 @@ def test_a_step_that_never_settles_says_so():
     assert m.segments[-1].settling_time is None
     row = [line for line in format_table([m]).splitlines() if line.startswith("y ")][-1]
     assert "not settled" in row
+
+
+@pytest.mark.parametrize("seed", range(6))
+def test_metrics_fed_in_chunks_equal_the_whole_arrays(seed):
+    """A run's tracker sees its samples in chunks of any size: the metrics do not depend on the cut."""
+    from runner.analysis.metrics import ResponseTracker
+
+    rng = np.random.default_rng(seed)
+    Ts = 0.01
+    t = np.arange(6000) * Ts
+    levels = rng.uniform(-2, 2, size=4)
+    ref = levels[np.minimum((t // 15).astype(int), 3)]
+    ref[:50 * seed] = 0.0
+    y = np.zeros_like(ref)
+    v = 0.0
+    for i in range(1, len(t)):  # an underdamped follower plus sensor noise
+        v += Ts * (4 * (ref[i - 1] - y[i - 1]) - 1.2 * v)
+        y[i] = y[i - 1] + Ts * v
+    y += rng.normal(0, 1e-3, size=len(y))
+    effort = 4 * (ref - y)
+    whole = response_metrics("y", t, ref, y, effort, 3.0)
+    cuts = np.sort(rng.choice(np.arange(1, len(t)), size=40, replace=False))
+    tracker = ResponseTracker("y", 3.0)
+    for a, b in zip([0, *cuts], [*cuts, len(t)]):
+        tracker.feed(t[a:b], ref[a:b], y[a:b], effort[a:b])
+    chunked = tracker.result()
+    assert len(whole.segments) >= 3
+    assert chunked.segments == whole.segments
+    assert (chunked.peak_error, chunked.peak_effort) == (whole.peak_error, whole.peak_effort)
+    assert chunked.rms_error == pytest.approx(whole.rms_error, rel=1e-12)
+    # and the whole-array rise is the first-crossing rise of the travel, recomputed by hand
+    for seg in whole.segments:
+        a, b = int(round(seg.t_start / Ts)), int(round(seg.t_end / Ts)) + 1
+        z = (y[a:b] - y[a]) / (y[b - 1] - y[a])
+        assert seg.rise_time == pytest.approx(t[a:b][np.argmax(z >= 0.9)] - t[a:b][np.argmax(z >= 0.1)], abs=1e-12)
+
+
+def test_records_past_their_cap_are_thinned_and_say_so(monkeypatch):
+    import runner.analysis.metrics as metrics
+
+    monkeypatch.setattr(metrics, "MAX_RECORDS", 100)
+    t = np.arange(1000) * 0.01
+    records = metrics._Records(1.0)
+    records.feed(t, t.copy())  # a ramp: every sample is a record
+    assert records.thinned and len(records.v) <= 100
+    assert records.first_reaching(5.0) == pytest.approx(5.0, abs=0.01 * 2 ** 4)
