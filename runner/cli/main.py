@@ -13,6 +13,7 @@ import sys
 import threading
 
 from runner.cli.blocks import add_blocks_command
+from runner.cli.draw import add_draw_command
 from runner.cli.exits import EXIT_INPUT, EXIT_INTERRUPT, EXIT_OK, EXIT_SIM, print_error
 from runner.cli.fmu import add_fmu_commands
 from runner.cli.info import add_info_command
@@ -71,6 +72,6 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Block-diagram and FMU co-simulation runtime for control design.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (add_run_command, add_validate_command, add_blocks_command, add_info_command, add_fmu_commands,
-                add_plot_commands, add_sweep_command):
+                add_plot_commands, add_sweep_command, add_draw_command):
         add(sub, common)
     return parser

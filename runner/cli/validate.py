@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import argparse
+from pathlib import Path
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
 from runner.cli.exits import EXIT_OK
@@ -20,4 +21,5 @@ def cmd_validate(args) -> int:
     print(f"{args.diagram}: valid ({len(diagram.blocks)} blocks, {n_ports} output ports, "
           f"{diagram.n_steps} steps of {diagram.Ts:g} s)")
     print("order: " + " -> ".join(diagram.order))
+    print(f"picture: runner draw {args.diagram} -o {Path(args.diagram).stem}.svg")
     return EXIT_OK
