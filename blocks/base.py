@@ -65,6 +65,15 @@ class StepError(RuntimeError):
     """
 
 
+class RunTerminated(Exception):
+    """A block asks to end the run normally before t_final (an FMU's terminate request).
+
+    Not a failure: the run stops with every step taken so far logged, status
+    "terminated" and this exception's message (which names the block and the
+    time) as the run's message.
+    """
+
+
 class NotCompiled(Exception):
     """Raised by a block's ``emit`` when this instance has no compiled form.
 

@@ -81,17 +81,31 @@ from __future__ import annotations
 
 import ctypes
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
 
-from blocks.base import BlockError, DiscreteBlock, Param, StepError, rk4
-from blocks.fmu_logging import _STATUS, _debug_logging, _drop_sink, _fmi2_callbacks, _fmi3_logger, _log_text, _new_sink
+from blocks.base import BlockError, DiscreteBlock, Param, RunTerminated, StepError
+from blocks.fmu_logging import _debug_logging, _drop_sink, _fmi2_callbacks, _fmi3_logger, _log_text, _new_sink, status_text
+from blocks.fmu_me import ModelExchange
 from blocks.fmu_variables import (_FMI2_GROUPS, _FMI3_GROUPS, _REAL_TYPES, _check_start_values, _make_groups,
                                   _suggest, _unit, _width, port_name)
 
 
-class FMU(DiscreteBlock):
+class FMUWarning(UserWarning):
+    """An FMU setting that runs but deserves a look (a fixed internal step that does not divide Ts)."""
+
+
+class _Stop(Exception):
+    """The FMU asked to terminate at time ``t`` (unwinds to :meth:`FMU.update`)."""
+
+    def __init__(self, t: float):
+        super().__init__(t)
+        self.t = t
+
+
+class FMU(ModelExchange, DiscreteBlock):
     """An FMU exported by any tool, run by co-simulation or model exchange.
 
     Co-simulation: ``y[k] = outputs after doStep`` up to ``t_k``, the inputs
@@ -168,9 +182,6 @@ class FMU(DiscreteBlock):
                              param="path")
         self._fmi3 = major == 3
         self._me = self._choose_interface(md)
-        if self._me and self._fmi3:
-            raise BlockError(f"FMU '{self._label}': FMI 3.0 model exchange is not supported; "
-                             "use interface 'cosimulation'", param="interface")
         iface = md.modelExchange if self._me else md.coSimulation
         self._model_identifier = iface.modelIdentifier
         problem = check_platform(md, self._path, label=self._label,
@@ -196,7 +207,9 @@ class FMU(DiscreteBlock):
         have = [n for n, i in (("cosimulation", md.coSimulation), ("model_exchange", md.modelExchange)) if i]
         if choice == "auto":
             if not have:
-                raise BlockError(f"FMU '{self._label}' offers neither co-simulation nor model exchange",
+                only = " (it has scheduled execution only, which the FMU block does not run)" \
+                    if getattr(md, "scheduledExecution", None) is not None else ""
+                raise BlockError(f"FMU '{self._label}' offers neither co-simulation nor model exchange{only}",
                                  param="path")
             return have[0] == "model_exchange"
         if choice not in have:
@@ -235,6 +248,8 @@ class FMU(DiscreteBlock):
             self.declare_output(port_name(var.name), _width(var), _unit(var), var.description or "")
 
     def _check_step_size(self, md) -> None:
+        """A fixed internal step that does not divide ``Ts/substeps``: refused where the FMU cannot
+        take such a communication step (it cannot vary its step), else a warning."""
         cs = md.coSimulation
         n = self.p["substeps"]
         h = self.Ts / n
@@ -253,20 +268,31 @@ class FMU(DiscreteBlock):
         k = max(1, round(m))
         options = sorted({max(1, k - 1), k, k + 1})
         ts = ", ".join(f"{j * n * fixed:g}" for j in options)
-        raise BlockError(
-            f"FMU '{self._label}' {what} {fixed:g} s, which does not divide the communication step "
-            f"Ts/substeps = {self.Ts:g}/{n} = {h:g} s; Ts values that work with substeps={n}: {ts} s "
-            f"(any multiple of {n * fixed:g} s)", param="substeps")
+        text = (f"FMU '{self._label}' {what} {fixed:g} s, which does not divide the communication step "
+                f"Ts/substeps = {self.Ts:g}/{n} = {h:g} s")
+        hint = f"Ts values that work with substeps={n}: {ts} s (any multiple of {n * fixed:g} s)"
+        if not cs.canHandleVariableCommunicationStepSize:
+            raise BlockError(f"{text}; {hint}", param="substeps")
+        warnings.warn(f"block '{self.name}': {text}: each doStep ends where the FMU's own steps put it "
+                      f"(it says it can handle a variable communication step); {hint}", FMUWarning, stacklevel=2)
 
     def _declare_feedthrough(self, md) -> None:
+        """Outputs depend on the inputs the model structure names for them.
+
+        Model exchange: an output without a dependency list depends on every
+        input (the standard's default). Co-simulation: only a declared
+        dependency counts, and it matters at the start alone (the first
+        outputs reflect u(0)); later outputs are those of the last doStep.
+        """
         self.declare_no_feedthrough()
-        if not self._me:
-            return
         in_ports = {id(v): port_name(v.name) for v in self._in_vars}
         deps_of = {id(u.variable): u.dependencies for u in md.outputs}
         for var in self._out_vars:
             deps = deps_of.get(id(var))
-            sources = self._in_vars if deps is None else [d for d in deps if id(d) in in_ports]
+            if deps is None:
+                sources = self._in_vars if self._me else []
+            else:
+                sources = [d for d in deps if id(d) in in_ports]
             for src in sources:
                 self.declare_feedthrough(in_ports[id(src)], port_name(var.name))
 
@@ -292,13 +318,18 @@ class FMU(DiscreteBlock):
     def _build_groups(self) -> None:
         self._in_groups, self._in_map = _make_groups(self._groups_table(), self._in_vars, split_discrete=self._me)
         self._out_groups, self._out_map = _make_groups(self._groups_table(), self._out_vars, split_discrete=False)
+        self._discrete_in = [g for g in self._in_groups if g.discrete]
+        self._continuous_in = [g for g in self._in_groups if not g.discrete]
         self._has_feedthrough = bool(self.feedthrough)
-        # the real outputs' positions in the output tuple and their port names, one per value
-        self._real_outputs = [i for i, (_, _, var) in enumerate(self._out_map) if var.type in _REAL_TYPES]
-        self._real_output_names = []
-        for i in self._real_outputs:
-            name = port_name(self._out_map[i][2].name)
-            self._real_output_names += [name] * self.out_width[name]
+        # Outputs as float arrays read once per call: a Float64/Real group's own buffer (its
+        # ports are views into it), else a float copy of the group's buffer.
+        self._float_of = {id(g): g.view if g.ctype is ctypes.c_double else np.zeros(g.n) for g in self._out_groups}
+        self._converted = [(g.view, self._float_of[id(g)]) for g in self._out_groups if g.ctype is not ctypes.c_double]
+        self._y = tuple(self._float_of[id(g)][sl].reshape(1, -1) for g, sl, _ in self._out_map)
+        real = [(g, sl, var) for g, sl, var in self._out_map if var.type in _REAL_TYPES]
+        self._real_values = [self._float_of[id(g)][sl] for g, sl, _ in real]
+        self._real_output_names = [port_name(var.name) for _, sl, var in real for _ in range(sl.stop - sl.start)]
+        self._real_small = sum(len(v) for v in self._real_values) <= 16
 
     def _instantiate(self) -> None:
         kwargs = dict(guid=self._md.guid, unzipDirectory=str(self._unzipdir),
@@ -307,9 +338,9 @@ class FMU(DiscreteBlock):
         logging_on, categories = _debug_logging(self._md, self._fmi3)
         try:
             if self._fmi3:
-                from fmpy.fmi3 import FMU3Slave
+                from fmpy.fmi3 import FMU3Model, FMU3Slave
 
-                fmu = FMU3Slave(**kwargs)
+                fmu = (FMU3Model if self._me else FMU3Slave)(**kwargs)
                 fmu.instantiate(loggingOn=logging_on, logMessage=_fmi3_logger(self._log))
             else:
                 from fmpy.fmi2 import FMU2Model, FMU2Slave
@@ -324,11 +355,14 @@ class FMU(DiscreteBlock):
             self._call(fmu.setDebugLogging, "setDebugLogging", None, True, categories)
         for group in self._in_groups + self._out_groups:
             group.bind(fmu, self._fmi3)
+        self._getters = [(g.get, g.get_name) for g in self._out_groups]
+        self._fmi2_do_step = None if self._fmi3 or self._me else fmu.dll.fmi2DoStep
 
     def _start_run(self) -> None:
-        """Start values, initialization, first outputs: the instance is ready for step 0."""
+        """Start values, then initialization mode; it ends at step 0 (:meth:`_end_initialization`)."""
         fmu = self._fmu
         tol = self.p["tolerance"]
+        self._stop_at = None
         try:
             if not self._fmi3:
                 self._call(fmu.setupExperiment, "fmi2SetupExperiment", 0.0, tol, 0.0)
@@ -337,16 +371,30 @@ class FMU(DiscreteBlock):
                 self._call(fmu.enterInitializationMode, "fmi3EnterInitializationMode", 0.0, tol, 0.0)
             else:
                 self._call(fmu.enterInitializationMode, "fmi2EnterInitializationMode", 0.0)
-            self._call(fmu.exitInitializationMode, "exitInitializationMode", 0.0)
-            self._state = "running"
-            self._last_discrete = None
-            if self._me:
-                self._start_me()
-            else:
-                self._read_outputs(0.0)
+            self._state = "initializing"
         except BaseException:
             self._release()
             raise
+
+    def _end_initialization(self, u: list[np.ndarray] | None) -> None:
+        """Set the inputs u(0) (when known), leave initialization mode, read the first outputs.
+
+        The inputs are known at step 0 when an output depends on them (the
+        engine computes them first); an FMU whose outputs depend on no input
+        leaves initialization with the inputs' start values, and u(0) enters
+        its first step.
+        """
+        if u is not None:
+            self._write_inputs(0.0, u)
+            for g in self._in_groups:
+                self._call(g.set, g.set_name, 0.0)
+        self._last_discrete = [g.view.copy() for g in self._discrete_in] if u is not None else None
+        self._call(self._fmu.exitInitializationMode, "exitInitializationMode", 0.0)
+        self._state = "running"
+        if self._me:
+            self._start_me()
+        else:
+            self._read_outputs(0.0)
 
     def _apply_start_values(self) -> None:
         fmu = self._fmu
@@ -367,26 +415,53 @@ class FMU(DiscreteBlock):
             self._call(func, f"set{vtype} (start values)", 0.0, vrs, flat)
 
     def output(self, t: float, u: list[np.ndarray]) -> tuple:
+        try:
+            return self._output(t, u)
+        except _Stop as stop:
+            raise RunTerminated(self._terminated_text(stop.t)) from None
+
+    def _output(self, t: float, u: list[np.ndarray]) -> tuple:
+        if self._state == "initializing":
+            self._end_initialization(u if self._has_feedthrough else None)
+            if not self._me:
+                return self._y
         if self._me:
-            # without feedthrough the engine may call output() before the
-            # inputs of this sample exist: they are set in update() then
-            if self._has_feedthrough:
-                self._set_inputs(t, u)
-            self._call(self._fmu.setTime, "fmi2SetTime", t, t)
+            if self._stop_at is None:
+                # without feedthrough the engine may call output() before the
+                # inputs of this sample exist: they are set in update() then
+                if self._has_feedthrough:
+                    self._set_inputs(t, u)
+                self._me_call("set_time", t, t)
             self._read_outputs(t)
         return self._y
 
     def update(self, t: float, u: list[np.ndarray]) -> None:
-        if self._me:
+        if self._stop_at is not None:
+            raise RunTerminated(self._terminated_text(self._stop_at))
+        try:
             self._set_inputs(t, u)
-            self._step_me(t)
-            return
-        self._set_inputs(t, u)
-        n = self.p["substeps"]
-        h = self.Ts / n
-        for i in range(n):
-            self._do_step(t + i * h, h)
-        self._read_outputs(t + self.Ts)
+            if self._me:
+                self._step_me(t)
+                return
+            n = self.p["substeps"]
+            h = self.Ts / n
+            for i in range(n):
+                self._do_step(t + i * h, h)
+            self._read_outputs(t + self.Ts)
+        except _Stop as stop:
+            # a request at the end of this step still gives its outputs (the next row); one
+            # inside the step ends the run at the row already logged
+            self._stop_at = stop.t
+            if stop.t < t + self.Ts - 1e-9 * self.Ts:
+                raise RunTerminated(self._terminated_text(stop.t)) from None
+            if not self._me:
+                self._read_outputs(stop.t)
+
+    def _terminate(self, t: float) -> None:
+        raise _Stop(t)
+
+    def _terminated_text(self, t: float) -> str:
+        return f"terminated by FMU '{self._label}' (block '{self.name}') at t = {t:.6g} s"
 
     def finalize(self) -> None:
         self._release()
@@ -422,124 +497,31 @@ class FMU(DiscreteBlock):
         if self._fmi3:
             event, terminate, early, last = self._call(fmu.doStep, "fmi3DoStep", t, t, h)
             if terminate:
-                self._fail(f"FMU asked to terminate the simulation in fmi3DoStep({t:.6g}, {h:.6g})", t)
+                # lastSuccessfulTime, where the FMU sets it sensibly
+                raise _Stop(last if t < last <= t + h else t + h)
             if early:
                 self._fail(f"fmi3DoStep({t:.6g}, {h:.6g}) returned early at t={last:.6g} s", t)
             return
-        status = fmu.dll.fmi2DoStep(fmu.component, t, h, 1)
+        status = self._fmi2_do_step(fmu.component, t, h, 1)
         if status > 1:
             if status == 2:
-                terminated = False
-                try:
-                    terminated = fmu.getBooleanStatus(3)  # fmi2Terminated
-                except Exception:  # the status query is optional in FMI 2.0
-                    pass
-                what = "FMU asked to terminate the simulation" if terminated else "FMU discarded the step"
-                self._fail(f"{what} in fmi2DoStep({t:.6g}, {h:.6g})", t)
+                if self._fmi2_status(fmu.getBooleanStatus, 3, False):  # fmi2Terminated
+                    raise _Stop(self._fmi2_status(fmu.getRealStatus, 2, t))  # fmi2LastSuccessfulTime
+                self._fail(f"FMU discarded the step in fmi2DoStep({t:.6g}, {h:.6g})", t)
             self._record_status(status)
-            self._fail(f"fmi2DoStep({t:.6g}, {h:.6g}) returned "
-                       f"{_STATUS[status] if status < len(_STATUS) else status}", t)
+            self._fail(f"fmi2DoStep({t:.6g}, {h:.6g}) returned {status_text(status)}", t)
 
-    # -- model exchange -----------------------------------------------------------
-    def _start_me(self) -> None:
-        md = self._md
-        self._nx = md.numberOfContinuousStates
-        self._nz = md.numberOfEventIndicators
-        self._x_c = (ctypes.c_double * max(self._nx, 1))()
-        self._dx_c = (ctypes.c_double * max(self._nx, 1))()
-        self._z_c = (ctypes.c_double * max(self._nz, 1))()
-        self._x_view = np.ctypeslib.as_array(self._x_c)[: self._nx]
-        self._dx_view = np.ctypeslib.as_array(self._dx_c)[: self._nx]
-        self._z_view = np.ctypeslib.as_array(self._z_c)[: self._nz]
-        self._needs_completed = md.modelExchange.needsCompletedIntegratorStep
-        self._state_names = [d.variable.derivative.name if d.variable.derivative is not None else f"x[{j}]"
-                             for j, d in enumerate(md.derivatives)] or ["x"]
-        self._next_event = math.inf
-        self._event_iteration(0.0)
-        self._call(self._fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", 0.0)
-        self._call(self._fmu.getContinuousStates, "fmi2GetContinuousStates", 0.0, self._x_c, self._nx)
-        self.x = self._x_view.copy().reshape(1, self._nx)
-        self._z_old = self._indicators(0.0)
-        self._read_outputs(0.0)
-
-    def _event_iteration(self, t: float) -> None:
-        """newDiscreteStates until the FMU settles (the instance is in event mode)."""
-        fmu = self._fmu
-        for _ in range(1000):
-            needed, terminate, _, values_changed, next_defined, next_time = \
-                self._call(fmu.newDiscreteStates, "fmi2NewDiscreteStates", t)
-            if terminate:
-                self._fail("FMU asked to terminate the simulation at an event", t)
-            self._next_event = next_time if next_defined else math.inf
-            if not needed:
-                return
-        self._fail("event iteration did not converge in 1000 rounds of fmi2NewDiscreteStates", t)
-
-    def _handle_event(self, t: float) -> None:
-        fmu = self._fmu
-        self._call(fmu.enterEventMode, "fmi2EnterEventMode", t)
-        self._event_iteration(t)
-        self._call(fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", t)
-        self._call(fmu.getContinuousStates, "fmi2GetContinuousStates", t, self._x_c, self._nx)
-        self.x = self._x_view.copy().reshape(1, self._nx)
-
-    def _indicators(self, t: float) -> np.ndarray:
-        if self._nz == 0:
-            return self._z_view
-        self._call(self._fmu.getEventIndicators, "fmi2GetEventIndicators", t, self._z_c, self._nz)
-        return self._z_view.copy()
-
-    def _derivative(self, t: float, x: np.ndarray, u) -> np.ndarray:
-        dll, comp = self._fmu.dll, self._fmu.component
-        self._x_view[:] = x[0]
-        self._call(dll.fmi2SetTime, "fmi2SetTime", t, comp, t)
-        self._call(dll.fmi2SetContinuousStates, "fmi2SetContinuousStates", t, comp, self._x_c, self._nx)
-        self._call(dll.fmi2GetDerivatives, "fmi2GetDerivatives", t, comp, self._dx_c, self._nx)
-        return self._dx_view.copy().reshape(1, self._nx)
-
-    def _step_me(self, t: float) -> None:
-        fmu = self._fmu
-        n = self.p["substeps"]
-        h = self.Ts / n
-        tiny = 1e-9 * h
-        a = t
-        i = 0
-        while i < n:
-            if self._next_event <= a + tiny:
-                self._handle_event(a)
-                if self._next_event <= a + tiny:
-                    self._fail(f"FMU asks for a time event at t={self._next_event:.6g} s, which is not "
-                               "after the current time", a)
-                self._z_old = self._indicators(a)
-            b = t + (i + 1) * h
-            # a substep ends exactly at a time event inside it
-            stop = self._next_event if self._next_event < b - tiny else b
-            if self._nx:
-                self.x = rk4(self._derivative, a, self.x, None, stop - a, 1)
-                self._x_view[:] = self.x[0]
-                self._call(fmu.setTime, "fmi2SetTime", stop, stop)
-                self._call(fmu.setContinuousStates, "fmi2SetContinuousStates", stop, self._x_c, self._nx)
-                self._check_values("state", self._state_names, self.x[0], stop)
-            else:
-                self._call(fmu.setTime, "fmi2SetTime", stop, stop)
-            step_event = False
-            if self._needs_completed:
-                step_event, terminate = self._call(fmu.completedIntegratorStep, "fmi2CompletedIntegratorStep", stop)
-                if terminate:
-                    self._fail("FMU asked to terminate the simulation in fmi2CompletedIntegratorStep", stop)
-            z = self._indicators(stop)
-            state_event = bool(np.any((z > 0) != (self._z_old > 0))) if self._nz else False
-            time_event = self._next_event <= stop + tiny
-            if step_event or state_event or time_event:
-                self._handle_event(stop)
-                z = self._indicators(stop)
-            self._z_old = z
-            a = stop
-            if stop >= b - tiny:
-                i += 1
+    @staticmethod
+    def _fmi2_status(query, kind: int, default):
+        """An FMI 2.0 co-simulation status value, or ``default`` (the status queries are optional)."""
+        try:
+            return query(kind)
+        except Exception:  # an FMU without the query: fmpy raises on its error status
+            return default
 
     # -- inputs and outputs ---------------------------------------------------------
-    def _set_inputs(self, t: float, u: list[np.ndarray]) -> None:
+    def _write_inputs(self, t: float, u: list[np.ndarray]) -> None:
+        """The input signals into the groups' buffers (converted to each variable's type)."""
         for (group, sl, var), value in zip(self._in_map, u):
             v = value[0]
             if var.type in _REAL_TYPES:
@@ -548,34 +530,41 @@ class FMU(DiscreteBlock):
             if not np.all(np.isfinite(v)):
                 self._fail(f"input '{port_name(var.name)}' ({var.type}) is not finite", t)
             group.view[sl] = (v != 0) if var.type == "Boolean" else np.rint(v)
-        discrete = [g for g in self._in_groups if g.discrete]
-        if discrete:
-            snapshot = [g.view.copy() for g in discrete]
+
+    def _set_inputs(self, t: float, u: list[np.ndarray]) -> None:
+        self._write_inputs(t, u)
+        if self._discrete_in and self._me:
+            snapshot = [g.view.copy() for g in self._discrete_in]
             if self._last_discrete is None or any(
                     not np.array_equal(a, b) for a, b in zip(snapshot, self._last_discrete)):
-                # discrete inputs may only change in event mode (FMI 2.0 model exchange)
-                self._call(self._fmu.enterEventMode, "fmi2EnterEventMode", t)
-                for g in discrete:
+                # discrete inputs may only change in event mode (model exchange)
+                self._call(self._fmu.enterEventMode, "enterEventMode", t)
+                for g in self._discrete_in:
                     self._call(g.set, g.set_name, t)
-                self._event_iteration(t)
-                self._call(self._fmu.enterContinuousTimeMode, "fmi2EnterContinuousTimeMode", t)
-                self._call(self._fmu.getContinuousStates, "fmi2GetContinuousStates", t, self._x_c, self._nx)
-                self.x = self._x_view.copy().reshape(1, self._nx)
+                changed = self._event_iteration(t)
+                self._call(self._fmu.enterContinuousTimeMode, "enterContinuousTimeMode", t)
+                if changed:
+                    self._read_states(t)
+                self._z_old = self._indicators(t)
                 self._last_discrete = snapshot
-        for g in self._in_groups:
-            if not g.discrete:
-                self._call(g.set, g.set_name, t)
+        for g in self._continuous_in:
+            self._call(g.set, g.set_name, t)
 
     def _read_outputs(self, t: float) -> None:
-        for g in self._out_groups:
-            self._call(g.get, g.get_name, t)
-        self._y = tuple(g.view[sl].astype(float).reshape(1, -1) for g, sl, _ in self._out_map)
-        if self._real_outputs:
-            values = np.concatenate([self._y[i][0] for i in self._real_outputs])
-            # one reduction in the common case (NaN and inf fail the comparison, even with
-            # an infinite limit); the full check then names the output
-            if not np.abs(values).max() < self.p["divergence_limit"]:
-                self._check_values("output", self._real_output_names, values, t)
+        call = self._call
+        for get, name in self._getters:
+            call(get, name, t)
+        for src, dst in self._converted:
+            dst[:] = src
+        if self._real_values:
+            # one cheap sum of magnitudes in the common case (NaN and inf fail the comparison,
+            # even with an infinite limit); only then the full check, which names the output
+            if self._real_small:
+                total = sum(abs(x) for v in self._real_values for x in v.tolist())
+            else:
+                total = sum(float(np.abs(v).sum()) for v in self._real_values)
+            if not total < self.p["divergence_limit"]:
+                self._check_values("output", self._real_output_names, np.concatenate(self._real_values), t)
 
     def _check_values(self, what: str, names: list[str], values: np.ndarray, t: float) -> None:
         """Stop the run as diverged if a value is non-finite or beyond ``divergence_limit``."""
@@ -609,7 +598,7 @@ class FMU(DiscreteBlock):
                 return result
             status = result
         self._record_status(status)
-        self._fail(f"{what} returned {_STATUS[status] if 0 <= status < len(_STATUS) else status}", t)
+        self._fail(f"{what} returned {status_text(status)}", t)
 
     def _record_status(self, status: int) -> None:
         if status >= 4:

@@ -24,6 +24,12 @@ from collections import deque
 _STATUS = ("ok", "warning", "discard", "error", "fatal", "pending")
 _STATUS_CATEGORIES = ("logStatusWarning", "logStatusDiscard", "logStatusError", "logStatusFatal")
 _SINKS: dict[int, deque] = {}
+
+
+def status_text(status: int) -> str:
+    """The FMI name of status code ``status`` ("error"), or the number for an unknown code."""
+    return _STATUS[status] if 0 <= status < len(_STATUS) else str(status)
+
 _ENV_IDS = itertools.count(1)
 _FMI2_LOGGER = None
 
@@ -61,8 +67,7 @@ def _fmi2_log(env, instance_name, status, category, message) -> None:
     text = (message or b"").decode("utf-8", "replace")
     if sink is None:
         # an instance created with fmpy's default callbacks: behave like fmpy
-        label = _STATUS[status].upper() if 0 <= status < len(_STATUS) else str(status)
-        print(f"[{label}] {text}")
+        print(f"[{status_text(status).upper()}] {text}")
         return
     sink.append((status, text))
 

@@ -220,14 +220,39 @@ def _check_settable(var) -> None:
 
 
 def _coerce_start(var, value):
-    """The start value as the Python type fmpy's setter for ``var`` expects."""
+    """The start value as the Python type fmpy's setter for ``var`` expects.
+
+    An FMI 3.0 array takes its values flat (row-major) or nested in its shape.
+    """
     width = _width(var)
+    if isinstance(value, list) and any(isinstance(item, list) for item in value):
+        shape = tuple(int(d) for d in var.shape) if var.shape else (width,)
+        got = _nested_shape(value)
+        if got != shape:
+            raise BlockError(f"start value for '{var.name}' must have shape {_shape_text(shape)} "
+                             f"(or {width} values flat), got shape {_shape_text(got) if got else 'ragged'}",
+                             param="start_values")
+        value = [item for item in np.asarray(value, dtype=object).reshape(-1).tolist()]
     items = value if isinstance(value, list) else [value]
     if isinstance(value, list) and len(items) != width or not isinstance(value, list) and width != 1:
         raise BlockError(f"start value for '{var.name}' must have {width} element(s), got {len(items)}",
                          param="start_values")
     out = [_coerce_one(var, item) for item in items]
     return out if isinstance(value, list) else out[0]
+
+
+def _nested_shape(value) -> tuple | None:
+    """The shape of a nested list with rows of equal length, or None if it is ragged."""
+    if not isinstance(value, list):
+        return ()
+    shapes = {_nested_shape(item) for item in value}
+    if len(shapes) != 1 or None in shapes:
+        return None if value else (0,)
+    return (len(value), *shapes.pop())
+
+
+def _shape_text(shape: tuple) -> str:
+    return "x".join(map(str, shape))
 
 
 def _coerce_one(var, value):

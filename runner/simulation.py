@@ -19,6 +19,7 @@ from runner.engine.compile import CHUNK_STEPS
 from runner.engine.loops import compiled_loop, step_loop
 from runner.engine.plan import Plan, compile_plan
 from runner.engine.select import choose_step
+from blocks.base import RunTerminated
 from runner.errors import SimulationError
 
 
@@ -159,6 +160,11 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
                 taken = n
         except SimulationError as exc:
             status, error = "error", exc
+        except RunTerminated as exc:  # a block (an FMU) ended the run: a normal end, logged as such
+            status, error = "terminated", None
+            if log is not None:
+                log.close(status=status, message=str(exc))
+                log = None
         except KeyboardInterrupt:
             if log is not None:
                 log.close(status="interrupted", message="interrupted (Ctrl-C)")

@@ -254,6 +254,48 @@ def _build_one(cc, headers: Path, objects: dict, name: str, version: str, work: 
     return target
 
 
+EVENT_SOURCES = ("events/core.c",)
+EVENT_WRAPPERS = {"2.0": "events/fmi2_events.c", "3.0": "events/fmi3_events.c"}
+
+
+def build_event_fmu(model_file: str, description: str, out: str | Path, token: str) -> Path:
+    """Build an FMU from an event model of ``fmus/src/events`` and its ``modelDescription.xml`` text.
+
+    ``model_file`` is relative to ``fmus/src/events/models``; the FMI version,
+    model identifier and the interfaces come from ``description`` (the
+    wrappers implement model exchange and co-simulation), ``token`` is its
+    guid / instantiation token. Writes ``out`` (a ``.fmu`` path) and returns
+    it. These are the test models with state events, time events and
+    termination requests (``tests/fmu/event_fmus.py``).
+    """
+    import zipfile
+
+    import fmpy
+
+    version = re.search(r'fmiVersion="([23]\.0)"', description)
+    identifier = re.search(r'modelIdentifier="(\w+)"', description)
+    if version is None or identifier is None:
+        raise ValueError("the model description names no FMI version 2.0/3.0 or no modelIdentifier")
+    version, identifier = version[1], identifier[1]
+    cc = _compiler()
+    headers = _fmi_headers()
+    out = Path(out)
+    with tempfile.TemporaryDirectory(prefix="fmu_build_") as tmp:
+        library = Path(tmp) / f"{identifier}{fmpy.sharedLibraryExtension}"
+        sources = [SOURCE_DIR / s for s in (EVENT_WRAPPERS[version], *EVENT_SOURCES)]
+        sources.append(SOURCE_DIR / "events" / "models" / model_file)
+        _run([*cc, *CFLAGS, f"-I{SOURCE_DIR / 'events'}", f"-I{headers}", f'-DMODEL_TOKEN="{token}"', "-shared",
+              *map(str, sources), "-o", str(library), "-lm"], f"building {out.name}")
+        platform = fmpy.platform if version == "2.0" else fmpy.platform_tuple
+        partial = Path(tmp) / out.name
+        with zipfile.ZipFile(partial, "w", zipfile.ZIP_DEFLATED) as zf:
+            zf.writestr("modelDescription.xml", description)
+            zf.write(library, f"binaries/{platform}/{library.name}")
+        out.parent.mkdir(parents=True, exist_ok=True)
+        shutil.move(str(partial), str(out))
+    return out
+
+
 def model_description(table: dict, version: str) -> bytes:
     """``modelDescription.xml`` of a plant FMU from the describer's table (name, guid, variables)."""
     import xml.etree.ElementTree as ET
