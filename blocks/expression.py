@@ -42,6 +42,20 @@ from typing import Any
 
 import numpy as np
 
+from blocks.limits import (
+    MAX_EXPRESSION_DEPTH,
+    MAX_EXPRESSION_LENGTH,
+    MAX_INT_BITS,
+    SIZED,
+    LimitExceeded,
+    check_binop,
+    check_broadcast,
+    check_matmul,
+    check_pow,
+    check_value,
+    linear_algebra,
+)
+
 __all__ = [
     "ExpressionError",
     "CompiledExpression",
@@ -49,6 +63,7 @@ __all__ = [
     "compile_expression",
     "evaluate",
     "names_in",
+    "strict_float",
 ]
 
 
@@ -130,30 +145,24 @@ MATH_NAMESPACE: dict[str, Any] = {
     "clip": np.clip,
     "where": np.where,
     # arrays and linear algebra
-    "array": np.array,
-    "zeros": np.zeros,
-    "ones": np.ones,
-    "eye": np.eye,
-    "diag": np.diag,
-    "hstack": np.hstack,
-    "vstack": np.vstack,
-    "column_stack": np.column_stack,
-    "block": np.block,
+    **SIZED,
     "transpose": np.transpose,
-    "inv": np.linalg.inv,
-    "det": np.linalg.det,
-    "eig": np.linalg.eigvals,
+    "inv": linear_algebra(np.linalg.inv),
+    "det": linear_algebra(np.linalg.det),
+    "eig": linear_algebra(np.linalg.eigvals),
     "norm": np.linalg.norm,
     "sum": np.sum,
     "prod": np.prod,
-    "linspace": np.linspace,
-    "concatenate": np.concatenate,
 }
 """Constants, elementwise math (numpy ufuncs, so they work on arrays) and array helpers.
 
 ``min``/``max`` with one argument reduce it; with several they compare elementwise
-(``max(u, 0)``). ``eig`` returns the eigenvalues only.
+(``max(u, 0)``). ``eig`` returns the eigenvalues only. The array constructors and
+linear algebra are bounded by :mod:`blocks.limits`.
 """
+
+#: Functions that broadcast their arguments elementwise besides the ufuncs.
+_BROADCASTING = (np.where, np.clip, _min, _max)
 
 
 # -- public API -----------------------------------------------------------------------
@@ -200,19 +209,35 @@ def compile_expression(text: str, allowed_names: Iterable[str] | None = None) ->
     ExpressionError
         On a syntax error or a refused construct.
     """
-    allowed = None if allowed_names is None else frozenset(allowed_names)
+    # A frozenset is taken as is: a diagram's parameters share one (copying it for
+    # each of thousands of parameters was quadratic).
+    allowed = allowed_names if allowed_names is None or isinstance(allowed_names, frozenset) \
+        else frozenset(allowed_names)
     tree, shift = _parse(text)
     compiler = _Compiler(text, shift, allowed)
-    try:
-        fn = compiler.compile(tree.body)
-    except RecursionError:
-        raise ExpressionError("expression is nested too deeply") from None
+    fn = compiler.compile(tree.body)
     return CompiledExpression(text, frozenset(compiler.names), fn)
 
 
 def evaluate(text: str, namespace: Mapping[str, Any]) -> Any:
-    """Evaluate ``text`` over ``namespace`` (names are looked up there only)."""
-    return compile_expression(text, namespace.keys())(namespace)
+    """Evaluate ``text`` over ``namespace`` (names are looked up there only), once.
+
+    A floating-point error (overflow, division by zero, an invalid operation such as
+    ``sqrt(-1)``) is an :class:`ExpressionError` here (see :func:`strict_float`).
+    """
+    with strict_float():
+        return compile_expression(text, namespace.keys())(namespace)
+
+
+def strict_float():
+    """A context where numpy raises on overflow, division by zero and invalid operations.
+
+    A value computed once (a parameter, a constant) that overflows is a mistake in the
+    diagram: raised, it is reported as one line naming the sub-expression, where numpy
+    would print a warning with a source line and go on with inf or NaN. Underflow to
+    zero is no error.
+    """
+    return np.errstate(over="raise", divide="raise", invalid="raise", under="ignore")
 
 
 def names_in(text: str) -> set[str]:
@@ -226,15 +251,14 @@ def names_in(text: str) -> set[str]:
 
 # -- implementation -------------------------------------------------------------------
 
-#: Integer powers with a larger exponent are computed in floating point, so a
-#: literal like ``10**10**10`` overflows at once instead of building a huge int.
-_MAX_INT_EXPONENT = 1000
-
-
 def _pow(a, b):
-    if type(a) is int and type(b) is int and abs(b) > _MAX_INT_EXPONENT:
-        return float(a) ** b
+    check_pow(a, b)
     return a**b
+
+
+def _matmul(a, b):
+    check_matmul(a, b)
+    return a @ b
 
 
 _BINOPS: dict[type, Callable[[Any, Any], Any]] = {
@@ -244,7 +268,7 @@ _BINOPS: dict[type, Callable[[Any, Any], Any]] = {
     ast.Div: operator.truediv,
     ast.FloorDiv: operator.floordiv,
     ast.Mod: operator.mod,
-    ast.MatMult: operator.matmul,
+    ast.MatMult: _matmul,
     ast.Pow: _pow,
 }
 _REFUSED_BINOPS = {
@@ -283,6 +307,9 @@ _REFUSED_NODES: dict[type, str] = {
 }
 
 
+_TOO_DEEP = f"expression is nested too deeply (the limit is {MAX_EXPRESSION_DEPTH} levels)"
+
+
 def _parse(text: str) -> tuple[ast.Expression, int]:
     if not isinstance(text, str):
         raise ExpressionError(f"an expression must be a string, got {type(text).__name__}")
@@ -290,8 +317,13 @@ def _parse(text: str) -> tuple[ast.Expression, int]:
     shift = len(text) - len(stripped)
     if not stripped.strip():
         raise ExpressionError("empty expression")
+    if len(text) > MAX_EXPRESSION_LENGTH:
+        raise ExpressionError(f"expression of {len(text)} characters is over the limit of {MAX_EXPRESSION_LENGTH}")
     try:
         tree = ast.parse(stripped, mode="eval")
+    except (MemoryError, RecursionError):
+        # CPython's parser gives up on deep nesting (a long run of unary minus) this way.
+        raise ExpressionError(_TOO_DEEP) from None
     except SyntaxError as exc:
         lineno, offset, msg = exc.lineno, exc.offset, exc.msg
         if not offset:
@@ -374,6 +406,7 @@ class _Compiler:
         self.shift = shift
         self.allowed = allowed
         self.names: set[str] = set()
+        self.depth = 0
 
     # -- helpers --------------------------------------------------------------------
     def where(self, node: ast.AST) -> str:
@@ -398,9 +431,11 @@ class _Compiler:
 
         def run(ns):
             try:
-                return fn(ns)
+                return check_value(fn(ns))
             except ExpressionError:
                 raise
+            except LimitExceeded as exc:
+                raise ExpressionError(f"cannot evaluate '{seg}'{where}: {exc}", col) from None
             except Exception as exc:  # any numpy/linalg/control failure, reported in one line
                 detail = str(exc).splitlines()[0] if str(exc) else ""
                 kind = type(exc).__name__
@@ -418,10 +453,21 @@ class _Compiler:
         method = getattr(self, "c_" + type(node).__name__, None)
         if method is None:
             raise self.refuse(node, f"'{self.segment(node)}' is not allowed")
-        return method(node)
+        # Each level is a few nested closure calls at evaluation: bounded well inside
+        # Python's recursion limit.
+        self.depth += 1
+        if self.depth > MAX_EXPRESSION_DEPTH:
+            raise ExpressionError(_TOO_DEEP, self.col(node))
+        try:
+            return method(node)
+        finally:
+            self.depth -= 1
 
     def c_Constant(self, node: ast.Constant):
         value = node.value
+        if type(value) is int and value.bit_length() > MAX_INT_BITS:
+            raise self.refuse(node, f"integer literal of {value.bit_length()} bits is over the limit of "
+                                    f"{MAX_INT_BITS} bits")
         if isinstance(value, bool) or isinstance(value, (int, float, complex)):
             return lambda ns: value
         if isinstance(value, str):
@@ -511,7 +557,13 @@ class _Compiler:
         left = self.compile(node.left)
         right = self.compile(node.right)
         op = _BINOPS[op_type]
-        return self.guarded(node, lambda ns: op(left(ns), right(ns)))
+
+        def run(ns):
+            a, b = left(ns), right(ns)
+            check_binop(a, b)
+            return op(a, b)
+
+        return self.guarded(node, run)
 
     def c_BoolOp(self, node: ast.BoolOp):
         parts = [self.compile(v) for v in node.values]
@@ -522,7 +574,9 @@ class _Compiler:
             value = parts[0](ns)
             for part in parts[1:]:
                 if _is_array(value):
-                    value = combine(value, part(ns))
+                    other = part(ns)
+                    check_broadcast(value, other)
+                    value = combine(value, other)
                     continue
                 if bool(value) != is_and:
                     return value
@@ -543,6 +597,7 @@ class _Compiler:
             result = True
             for op, comparator in rest:
                 right = comparator(ns)
+                check_broadcast(left, right, result)
                 r = op(left, right)
                 if _is_array(r) or _is_array(result):
                     result = np.logical_and(result, r)
@@ -563,7 +618,9 @@ class _Compiler:
         def run(ns):
             c = test(ns)
             if _is_array(c):
-                return np.where(c, body(ns), orelse(ns))
+                a, b = body(ns), orelse(ns)
+                check_broadcast(c, a, b)
+                return np.where(c, a, b)
             return body(ns) if c else orelse(ns)
 
         return self.guarded(node, run)
@@ -625,6 +682,9 @@ class _Compiler:
                 raise ExpressionError(f"function '{name}' is not allowed{_suggest(name, ns.keys())}", col) from None
             if not callable(fn):
                 raise ExpressionError(f"'{name}' is not a function{where}", col)
-            return fn(*[a(ns) for a in args], **{k: v(ns) for k, v in kwargs})
+            values = [a(ns) for a in args]
+            if isinstance(fn, np.ufunc) or any(fn is f for f in _BROADCASTING):
+                check_broadcast(*values)
+            return fn(*values, **{k: v(ns) for k, v in kwargs})
 
         return self.guarded(node, run)

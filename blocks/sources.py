@@ -14,11 +14,13 @@ happened to round.
 from __future__ import annotations
 
 import csv
+import io
 import math
 
 import numpy as np
 
 from blocks.base import BlockError, Param, SourceBlock
+from blocks.limits import MAX_TABLE_BYTES, LimitExceeded, read_regular_file
 
 EVENT_TOL = 1e-6
 """Fraction of the sample period within which a sample counts as at an event time."""
@@ -314,7 +316,9 @@ class Table(SourceBlock):
         Values at the breakpoints: a vector (one per time) or a matrix with
         one row per time and one column per output element.
     path : path
-        CSV file with the table (instead of ``time`` and ``values``).
+        CSV file with the table (instead of ``time`` and ``values``): UTF-8 text of
+        at most 16 MiB, inside the diagram's folder (or below it) unless the command
+        is given ``--allow-outside-data``.
     interpolation : str
         ``linear`` or ``zoh`` (hold the previous value).
     """
@@ -326,6 +330,8 @@ class Table(SourceBlock):
         "interpolation": Param("linear", "", "linear or zoh (previous value)", kind="str",
                                choices=("linear", "zoh")),
     }
+    #: Parameters naming a file read as data: the loader keeps it inside the diagram's folder.
+    data_files = ("path",)
 
     def setup(self) -> None:
         inline = self.p["time"] is not None or self.p["values"] is not None
@@ -377,10 +383,18 @@ class Table(SourceBlock):
 
 def _read_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     try:
-        with open(path, newline="") as f:
-            rows = [r for r in csv.reader(f) if any(cell.strip() for cell in r)]
+        text = read_regular_file(path, MAX_TABLE_BYTES).decode("utf-8")
     except OSError as e:
         raise BlockError(f"cannot read table file {path!r}: {e.strerror}", param="path") from None
+    except LimitExceeded as e:
+        raise BlockError(f"cannot read table file {path!r}: {e}", param="path") from None
+    except UnicodeDecodeError as e:
+        raise BlockError(f"table file {path!r} is not UTF-8 text ({e.reason} at byte {e.start})",
+                         param="path") from None
+    try:
+        rows = [r for r in csv.reader(io.StringIO(text, newline="")) if any(cell.strip() for cell in r)]
+    except csv.Error as e:  # a field longer than the csv module reads, a NUL byte
+        raise BlockError(f"table file {path!r} is not CSV: {e}", param="path") from None
     if rows and not _is_numeric(rows[0]):
         rows = rows[1:]
     if not rows:
@@ -392,11 +406,16 @@ def _read_csv(path: str) -> tuple[np.ndarray, np.ndarray]:
     for i, row in enumerate(rows):
         if len(row) != ncol or not _is_numeric(row):
             raise BlockError(
-                f"table file {path!r}, data row {i + 1}: expected {ncol} numbers, got {','.join(row)!r}",
+                f"table file {path!r}, data row {i + 1}: expected {ncol} numbers, got {_excerpt(','.join(row))}",
                 param="path",
             )
         data[i] = [float(c) for c in row]
     return data[:, 0].copy(), data[:, 1:].copy()
+
+
+def _excerpt(text: str) -> str:
+    """At most 40 characters of a file's content: an error must not print the file."""
+    return repr(text) if len(text) <= 40 else repr(text[:37]) + "..."
 
 
 def _is_numeric(row: list[str]) -> bool:

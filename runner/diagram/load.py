@@ -12,6 +12,7 @@ from __future__ import annotations
 import difflib
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -20,10 +21,21 @@ from typing import Any
 import numpy as np
 
 from blocks.base import Block, BlockError, coerce_param
+from blocks.limits import LimitExceeded, check_json_elements, read_regular_file
 from runner.errors import DiagramError, Problem
 from runner.diagram.registry import UnknownBlockType, resolve
 
 Port = tuple[str, str]  # (block id, port name)
+
+#: Bytes of a diagram file.
+MAX_DIAGRAM_BYTES = 8 * 2**20
+#: Nesting of arrays and objects in a diagram's JSON (the design studies use 5).
+MAX_JSON_DEPTH = 64
+#: Steps of one run, ``round(t_final / Ts)``.
+MAX_STEPS = 10**9
+#: Smallest base sample period [s]: the log's timestamps count nanoseconds, and a
+#: thousand of them per step keep every sample time exact to a part in a thousand.
+MIN_TS = 1e-6
 
 
 @dataclass
@@ -94,28 +106,71 @@ def parse_block_override(text: str) -> tuple[tuple[str, str], Any]:
 
 def load(path: str | Path, *, overrides: dict[str, Any] | None = None, t_final: float | None = None,
          seed: int | None = None, allow_user_blocks: bool = False,
-         block_overrides: dict[tuple[str, str], Any] | None = None) -> Diagram:
+         block_overrides: dict[tuple[str, str], Any] | None = None, allow_outside_data: bool = False) -> Diagram:
     """Read, validate and schedule the diagram at ``path``; raise DiagramError with every problem.
 
     ``overrides`` replace diagram parameters (``--set``); ``block_overrides``
     replace one block's parameter, ``{(block, param): value}`` (``--set-block``),
     a value written as in the file's ``params`` (a number, or an expression
-    over the diagram parameters).
+    over the diagram parameters). A data file a block reads (a ``Table``'s ``path``)
+    must be inside the diagram's folder or below it unless ``allow_outside_data``.
     """
     path = Path(path)
     file = str(path)
     try:
-        text = path.read_text(encoding="utf-8")
+        text = read_regular_file(path, MAX_DIAGRAM_BYTES).decode("utf-8")
     except OSError as exc:
         raise DiagramError([Problem(file, "", f"cannot read diagram: {exc.strerror or exc}")]) from None
+    except LimitExceeded as exc:
+        raise DiagramError([Problem(file, "", f"cannot read diagram: {exc}")]) from None
     except UnicodeDecodeError as exc:
         raise DiagramError([Problem(file, "", f"diagram is not UTF-8 text: {exc.reason}")]) from None
+    return _Loader(file, path, text, parse_json(file, text), overrides or {}, allow_user_blocks,
+                   block_overrides or {}, allow_outside_data).build(t_final, seed)
+
+
+class _DuplicateKey(ValueError):
+    pass
+
+
+def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for key, value in pairs:
+        if key in out:
+            raise _DuplicateKey(key)
+        out[key] = value
+    return out
+
+
+#: The brackets of a JSON text outside its strings (a string is matched whole, then skipped).
+_BRACKETS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
+
+
+def parse_json(file: str, text: str) -> Any:
+    """The JSON document in ``text``; DiagramError for a syntax error, nesting deeper than
+    :data:`MAX_JSON_DEPTH` (checked before parsing: Python's parser recurses) or a key
+    given twice in one object (which JSON parsers silently collapse to the last)."""
+    depth = 0
+    for match in _BRACKETS.finditer(text):
+        bracket = match.group()
+        if bracket in "[{":
+            depth += 1
+            if depth > MAX_JSON_DEPTH:
+                line = text.count("\n", 0, match.start()) + 1
+                col = match.start() - text.rfind("\n", 0, match.start())
+                raise DiagramError([Problem(file, "", f"invalid JSON at line {line}:{col}: nested deeper than "
+                                                      f"{MAX_JSON_DEPTH} levels")])
+        elif bracket in "]}":
+            depth -= 1
     try:
-        doc = json.loads(text)
+        return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
         raise DiagramError([Problem(file, "", f"invalid JSON at line {exc.lineno}:{exc.colno}: {exc.msg}")]) from None
-    return _Loader(file, path, text, doc, overrides or {}, allow_user_blocks,
-                   block_overrides or {}).build(t_final, seed)
+    except _DuplicateKey as exc:
+        raise DiagramError([Problem(file, "", f"invalid JSON: key {exc.args[0]!r} appears twice in one object "
+                                              "(only one can count)")]) from None
+    except ValueError as exc:  # an integer of more digits than Python converts
+        raise DiagramError([Problem(file, "", f"invalid JSON: {str(exc).partition(';')[0]}")]) from None
 
 
 #: Diagram texts that passed the schema check in this process.
@@ -124,8 +179,9 @@ _SCHEMA_VALID: set[str] = set()
 
 class _Loader:
     def __init__(self, file: str, path: Path, text: str, doc: Any, overrides: dict[str, Any], allow_user: bool,
-                 block_overrides: dict[tuple[str, str], Any]):
+                 block_overrides: dict[tuple[str, str], Any], allow_outside_data: bool):
         self.file = file
+        self.allow_outside_data = allow_outside_data
         self.path = path
         self.text = text
         self.doc = doc
@@ -153,6 +209,9 @@ class _Loader:
         self.fail_if_problems()
         doc = self.doc
         Ts = float(doc["Ts"])
+        if not (math.isfinite(Ts) and Ts >= MIN_TS):
+            self.problem("$.Ts", f"Ts must be a finite number >= {MIN_TS:g} s, got {Ts:g}")
+        self.fail_if_problems()
         values = self.resolve_parameters()
         blocks, types, rate = self.make_blocks(values, Ts)
         wiring = self.connect(blocks)
@@ -171,6 +230,9 @@ class _Loader:
         t_end = float(doc["t_final"]) if t_final is None else float(t_final)
         if t_end < 0 or not math.isfinite(t_end):
             raise DiagramError([Problem(self.file, "$.t_final", f"t_final must be a finite number >= 0, got {t_end}")])
+        if t_end / Ts > MAX_STEPS:
+            raise DiagramError([Problem(self.file, "$.t_final", f"t_final = {t_end:g} s is {t_end / Ts:.3g} steps of "
+                                                                f"Ts = {Ts:g} s, over the limit of {MAX_STEPS:.0e} steps")])
         return Diagram(
             file=self.path, text=self.text, name=doc["name"], description=doc.get("description", ""),
             Ts=Ts, t_final=t_end, seed=int(doc.get("seed", 0) if seed is None else seed),
@@ -184,7 +246,7 @@ class _Loader:
         # The check depends on the text only; a sweep loads one text once per sample.
         if self.text in _SCHEMA_VALID:
             return
-        validator = Draft202012Validator(schema())
+        validator = _validator_class()(schema())
         errors = sorted(validator.iter_errors(self.doc), key=lambda e: list(map(str, e.absolute_path)))
         for err in errors:
             self.problem(err.json_path, _schema_message(err))
@@ -253,6 +315,11 @@ class _Loader:
         if "sample_time" not in spec:
             return 1
         st = float(spec["sample_time"])
+        if not math.isfinite(st) or st / Ts > MAX_STEPS:
+            self.problem(f"$.blocks.{block_id}.sample_time",
+                         f"block '{block_id}': sample_time must be a finite number of at most {MAX_STEPS:.0e} "
+                         f"periods Ts, got {st:g}")
+            return None
         factor = round(st / Ts)
         if factor < 1 or abs(factor * Ts - st) > 1e-9 * max(st, Ts):
             self.problem(f"$.blocks.{block_id}.sample_time",
@@ -283,6 +350,12 @@ class _Loader:
             if name not in declared:
                 continue
             spec = declared[name]
+            try:
+                check_json_elements(value)  # before walking it
+            except LimitExceeded as exc:
+                self.problem(f"{where}.{name}", f"block '{block_id}' ({cls.type_name()}): parameter '{name}': {exc}")
+                ok = False
+                continue
             if spec.kind not in _LITERAL_KINDS and _names_used(value) & self.failed_parameters:
                 ok = False
                 continue
@@ -295,14 +368,25 @@ class _Loader:
                 continue
             try:
                 value = _evaluate(value, spec.kind, values, evaluate_parameter)
-                if spec.kind == "path":
-                    value = str((self.path.parent / value).resolve()) if isinstance(value, str) else value
+                if spec.kind == "path" and isinstance(value, str):
+                    value = self.resolve_path(value, data=name in getattr(cls, "data_files", ()))
                 params[name] = coerce_param(name, spec, value)
             except (BlockError, ValueError, TypeError, ArithmeticError) as exc:
                 self.problem(f"{where}.{name}", f"block '{block_id}' ({cls.type_name()}): parameter '{name}': "
                                                 f"{_strip_param_prefix(str(exc), name)}")
                 ok = False
         return params if ok else None
+
+    def resolve_path(self, value: str, data: bool) -> str:
+        """``value`` resolved against the diagram's folder; a data file must stay inside it
+        (symbolic links followed) unless ``--allow-outside-data``: a diagram from someone else
+        must not read, and quote in its errors, any file the user can read."""
+        folder = self.path.parent.resolve()
+        resolved = (folder / value).resolve()
+        if data and not self.allow_outside_data and not resolved.is_relative_to(folder):
+            raise ValueError(f"data file {value!r} is outside the diagram's folder {str(folder)!r} "
+                             "(pass --allow-outside-data to read it)")
+        return str(resolved)
 
     def port_ref(self, ref: str, blocks: dict[str, Block], direction: str, json_path: str) -> Port | None:
         block_id, _, port = ref.partition(".")
@@ -473,7 +557,7 @@ def _has_null(value: Any) -> bool:
 
 def _users_of(name: str, params: dict[str, Any]) -> set[str]:
     """``name`` and every parameter in ``params`` that uses it, directly or through others."""
-    uses = {n: _names_used(v) for n, v in params.items()}
+    uses = {n: _names_used(v) for n, v in params.items() if n != name}
     found = {name}
     while True:
         more = {n for n, used in uses.items() if n not in found and used & found}
@@ -523,6 +607,20 @@ def _strip_param_prefix(message: str, name: str) -> str:
     return message[len(prefix):] if message.startswith(prefix) else message
 
 
+@cache
+def _validator_class():
+    from jsonschema import Draft202012Validator, ValidationError, validators
+
+    def pattern(validator, regex, instance, schema):
+        # JSON Schema patterns are ECMA-262, where '$' ends the text; Python's '$' also
+        # matches before a final newline, so "x\n" passed a name pattern.
+        python_regex = regex[:-1] + r"\Z" if regex.endswith("$") else regex
+        if validator.is_type(instance, "string") and not re.search(python_regex, instance):
+            yield ValidationError(f"{instance!r} does not match {regex!r}")
+
+    return validators.extend(Draft202012Validator, {"pattern": pattern})
+
+
 def _schema_message(err) -> str:
     if err.validator == "additionalProperties":
         extra = sorted(set(err.instance) - set(err.schema.get("properties", {})))
@@ -531,6 +629,9 @@ def _schema_message(err) -> str:
         close = [c for e in extra for c in difflib.get_close_matches(e, allowed, n=1)]
         hint = f" (did you mean {', '.join(map(repr, close))}?)" if close else f" (allowed: {', '.join(allowed)})"
         return f"unknown key {names}{hint}"
+    if err.validator == "pattern" and err.json_path == "$.name":
+        return f"name {err.instance!r} is not a safe file name (the log is runs/<name>.mcap): use letters, " \
+               "digits, '_', '.' and '-'"
     if err.validator == "required":
         return err.message.replace("is a required property", "is missing (required)")
     if err.validator == "pattern" and err.json_path.startswith("$.connections") or err.validator == "oneOf" \

@@ -21,17 +21,23 @@ shadow namespace names of the same spelling.
 
 from __future__ import annotations
 
+import functools
 import keyword
+import warnings
 from collections.abc import Mapping
 from functools import reduce
 from typing import Any
 
 import numpy as np
 
-from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, names_in
+from blocks.expression import MATH_NAMESPACE, ExpressionError, compile_expression, names_in, strict_float
+from blocks.limits import LimitExceeded, check_elements, check_json_elements, check_value, linear_algebra
 from runner.diagram.transfer_function import TransferFunction, control_module, is_real_scalar
 
-__all__ = ["PARAMETER_NAMESPACE", "ParameterError", "evaluate_parameter", "resolve_parameters"]
+__all__ = ["MAX_PARAMETERS", "PARAMETER_NAMESPACE", "ParameterError", "evaluate_parameter", "resolve_parameters"]
+
+#: Parameters of one diagram (the design studies use a few dozen).
+MAX_PARAMETERS = 1000
 
 
 class ParameterError(ValueError):
@@ -84,6 +90,7 @@ def ctrb(A, B):
     if A_.ndim != 2 or B_.ndim != 2 or A_.shape[1] != n or B_.shape[0] != n:
         return np.asarray(_control().ctrb(A, B), dtype=float)  # raises python-control's dimension error
     m = B_.shape[1]
+    check_elements(n * n * m)
     C = np.zeros((n, n * m))
     C[:, :m] = B_
     for k in range(1, n):
@@ -98,6 +105,7 @@ def obsv(A, C):
     if A_.ndim != 2 or C_.ndim != 2 or A_.shape[1] != n or C_.shape[1] != n:
         return np.asarray(_control().obsv(A, C), dtype=float)  # raises python-control's dimension error
     p = C_.shape[0]
+    check_elements(n * p * n)
     Ob = np.zeros((n * p, n))
     Ob[:p, :] = C_
     for k in range(1, n):
@@ -257,8 +265,25 @@ def wn_from_tr(tr):
     return 2.2 / tr
 
 
-PARAMETER_NAMESPACE: dict[str, Any] = {
-    **MATH_NAMESPACE,
+def _design_helper(fn):
+    """``fn`` bounded in its matrix sizes (:func:`blocks.limits.linear_algebra`), quiet inside.
+
+    python-control and scipy divide by zero on the way to finite answers (an infinite
+    gain margin) and warn about what they handle: inside a helper numpy's floating-point
+    errors and warnings are theirs, not the diagram's, and are neither raised nor printed.
+    """
+    checked = linear_algebra(fn)
+
+    @functools.wraps(fn)
+    def run(*args, **kwargs):
+        with np.errstate(all="ignore"), warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            return checked(*args, **kwargs)
+
+    return run
+
+
+_DESIGN_HELPERS: dict[str, Any] = {
     "place": place,
     "acker": acker,
     "ctrb": ctrb,
@@ -277,14 +302,19 @@ PARAMETER_NAMESPACE: dict[str, Any] = {
     "zero": zero,
     "margin": margin,
     "bandwidth": bandwidth,
+    "roots": np.roots,
+    "poly": np.poly,
+}
+
+PARAMETER_NAMESPACE: dict[str, Any] = {
+    **MATH_NAMESPACE,
+    **{name: _design_helper(fn) for name, fn in _DESIGN_HELPERS.items()},
     "lead": lead,
     "lag": lag,
     "lpf": lpf,
     "num": num,
     "den": den,
     "wn_from_tr": wn_from_tr,
-    "roots": np.roots,
-    "poly": np.poly,
 }
 """Names available in parameter expressions: :data:`blocks.expression.MATH_NAMESPACE`
 plus the control-design helpers of this module."""
@@ -304,7 +334,13 @@ def _strings_in(value: Any) -> list[str]:
 def _resolve_value(value: Any, namespace: Mapping[str, Any], allowed=None) -> Any:
     """A JSON value: numbers pass through, strings are expressions, lists become arrays."""
     if isinstance(value, str):
-        return compile_expression(value, namespace.keys() if allowed is None else allowed)(namespace)
+        with strict_float():
+            return compile_expression(value, namespace.keys() if allowed is None else allowed)(namespace)
+    try:
+        check_json_elements(value)
+        check_value(value)
+    except LimitExceeded as exc:
+        raise ExpressionError(str(exc)) from None
     if isinstance(value, (bool, int, float, np.number, np.ndarray)):
         return value
     if isinstance(value, list):
@@ -349,11 +385,17 @@ def resolve_parameters(params: Mapping[str, Any]) -> dict[str, Any]:
     naming the parameter (``"parameter 'kp': unknown name 'Jsp' (did you mean 'Js' or 'Jp'?)"``)
     or the cycle (``"parameter cycle: a -> b -> a"``).
     """
+    if len(params) > MAX_PARAMETERS:
+        raise ParameterError("", f"{len(params)} parameters are over the limit of {MAX_PARAMETERS} per diagram")
     deps: dict[str, list[str]] = {}
     for name, value in params.items():
         if not isinstance(name, str) or not name.isidentifier() or keyword.iskeyword(name) or name.startswith("__"):
             raise ParameterError(str(name), f"parameter name {name!r} is not a valid identifier")
         used: set[str] = set()
+        try:
+            check_json_elements(value)  # before walking it
+        except LimitExceeded as exc:
+            raise ParameterError(name, f"parameter '{name}': {exc}") from None
         try:
             for text in _strings_in(value):
                 used |= names_in(text)
@@ -365,7 +407,7 @@ def resolve_parameters(params: Mapping[str, Any]) -> dict[str, Any]:
     namespace = dict(PARAMETER_NAMESPACE)
     # Every parameter is allowed (so suggestions cover them all); the dependency
     # order guarantees the ones an expression uses are resolved before it.
-    allowed = namespace.keys() | params.keys()
+    allowed = frozenset(namespace.keys() | params.keys())
     resolved: dict[str, Any] = {}
     for name in order:
         try:

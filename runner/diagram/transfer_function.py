@@ -27,6 +27,8 @@ import sys
 import numpy as np
 from numpy import polyadd, polymul
 
+from blocks.limits import check_matrix
+
 __all__ = ["TransferFunction", "control_module", "is_real_scalar"]
 
 
@@ -105,6 +107,8 @@ class TransferFunction:
         c = np.atleast_1d(np.array(data))
         if not cls.accepts(c):
             raise TypeError(f"the {name} must be a real coefficient vector, got {c.dtype} of shape {c.shape}")
+        # Products of transfer functions grow the degree: bounded here, each product is cheap.
+        check_matrix(c)
         return c
 
     # -- python-control ---------------------------------------------------------------

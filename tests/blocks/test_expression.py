@@ -205,8 +205,9 @@ def test_no_eval_exec_or_code_compilation_is_used(monkeypatch):
     assert f(NS) == math.sqrt(2.0) + 1.0
 
 
-def test_huge_integer_power_overflows_instead_of_hanging():
-    with pytest.raises(ExpressionError, match=r"^cannot evaluate '10\*\*10\*\*10' \(col 1\): OverflowError"):
+def test_huge_integer_power_is_refused_before_it_is_computed():
+    with pytest.raises(ExpressionError, match=exact(
+            "cannot evaluate '10**10**10' (col 1): the integer power has more than 1024 bits (the limit)")):
         evaluate("10**10**10", NS)
 
 
