@@ -19,6 +19,7 @@ from runner.cli.fmu import add_fmu_commands
 from runner.cli.info import add_info_command
 from runner.cli.plot import add_plot_commands
 from runner.cli.run import add_run_command
+from runner.cli.ssp import add_ssp_commands
 from runner.cli.sweep import add_sweep_command
 from runner.cli.validate import add_validate_command
 from runner.errors import DiagramError, InputError, SimulationError, raise_interrupted
@@ -72,6 +73,6 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Block-diagram and FMU co-simulation runtime for control design.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (add_run_command, add_validate_command, add_blocks_command, add_info_command, add_fmu_commands,
-                add_plot_commands, add_sweep_command, add_draw_command):
+                add_plot_commands, add_sweep_command, add_draw_command, add_ssp_commands):
         add(sub, common)
     return parser
