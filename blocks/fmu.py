@@ -384,17 +384,21 @@ class FMU(ModelExchange, DiscreteBlock):
         leaves initialization with the inputs' start values, and u(0) enters
         its first step.
         """
-        if u is not None:
-            self._write_inputs(0.0, u)
-            for g in self._in_groups:
-                self._call(g.set, g.set_name, 0.0)
-        self._last_discrete = [g.view.copy() for g in self._discrete_in] if u is not None else None
-        self._call(self._fmu.exitInitializationMode, "exitInitializationMode", 0.0)
-        self._state = "running"
-        if self._me:
-            self._start_me()
-        else:
-            self._read_outputs(0.0)
+        try:
+            if u is not None:
+                self._write_inputs(0.0, u)
+                for g in self._in_groups:
+                    self._call(g.set, g.set_name, 0.0)
+            self._last_discrete = [g.view.copy() for g in self._discrete_in] if u is not None else None
+            self._call(self._fmu.exitInitializationMode, "exitInitializationMode", 0.0)
+            self._state = "running"
+            if self._me:
+                self._start_me()
+            else:
+                self._read_outputs(0.0)
+        except BaseException:
+            self._release()
+            raise
 
     def _apply_start_values(self) -> None:
         fmu = self._fmu

@@ -22,8 +22,8 @@ import pytest
 from fmpy.fmi2 import FMU2Model, FMU2Slave
 from fmpy.fmi3 import FMU3Slave
 
-from blocks.base import BlockError, StepError
-from blocks.fmu import FMU
+from blocks.base import BlockError, RunTerminated, StepError
+from blocks.fmu import FMU, FMUWarning
 from blocks.fmu_logging import _log_text
 from blocks.fmu_variables import port_name, variable_name
 from blocks import fmu_archive as fmu_cache
@@ -279,10 +279,11 @@ def test_model_exchange_feedthrough_follows_the_model_structure(fmus):
     (y,) = run_block(me, lambda k, t: [k, 10 * k], 4)
     np.testing.assert_array_equal(y[:, 0, 0], [2 * k + 10 * k for k in range(4)])
     cs = make(fmus, "add.fmu", Ts=0.1, start_values={"add.k1": 2.0})
-    assert cs.feedthrough == set()
-    (y,) = run_block(cs, lambda k, t: [k, 10 * k], 4)
-    # co-simulation: the input of sample k shows in the output of sample k+1
-    np.testing.assert_array_equal(y[:, 0, 0], [0.0] + [2 * k + 10 * k for k in range(3)])
+    assert cs.feedthrough == {("u1", "y"), ("u2", "y")}
+    (y,) = run_block(cs, lambda k, t: [k + 1, 10 * (k + 1)], 4)
+    # co-simulation: u(0) is set before initialization ends, so the first row shows it (as
+    # fmpy records it); then the input of sample k shows in the output of sample k+1
+    np.testing.assert_array_equal(y[:, 0, 0], [12.0] + [12.0 * (k + 1) for k in range(3)])
 
 
 # -- numbers: the block against fmpy driven directly -----------------------------------------
@@ -441,8 +442,8 @@ def test_model_exchange_time_event_and_discrete_inputs(events_fmu, substeps):
 def test_model_exchange_termination_request(events_fmu):
     blk = events_block(events_fmu)
     prepare(blk, {}, 1)
-    with pytest.raises(StepError, match="^" + re.escape(
-            "FMU 'Events.fmu' at t=0.5 s: FMU asked to terminate the simulation at an event") + "$"):
+    with pytest.raises(RunTerminated, match="^" + re.escape(
+            "terminated by FMU 'Events.fmu' (block 'ev') at t = 0.5 s") + "$"):
         simulate(blk, lambda k, t: [1.0, 0.0, 1.0 if k >= 5 else 0.0], 8)
     blk.finalize()
 
@@ -481,9 +482,11 @@ def test_fixed_step_fmu_refuses_an_incompatible_Ts(fmus, tmp_path):
 def test_fmi3_fixed_internal_step(fmus, tmp_path):
     path = rewrite_fmu(fmus / "FMU3Model.fmu", tmp_path / "Fixed3.fmu",
                        edit_xml=lambda x: x.replace('<CoSimulation ', '<CoSimulation fixedInternalStepSize="0.04" '))
-    with pytest.raises(BlockError, match=re.escape(
-            "FMU 'Fixed3.fmu' integrates with a fixed internal step 0.04 s, which does not divide the "
-            "communication step Ts/substeps = 0.1/1 = 0.1 s; Ts values that work with substeps=1: 0.04, "
+    # it can vary its communication step: a warning, and the run goes on as fmpy runs it
+    with pytest.warns(FMUWarning, match=re.escape(
+            "block 'plant': FMU 'Fixed3.fmu' integrates with a fixed internal step 0.04 s, which does not divide the "
+            "communication step Ts/substeps = 0.1/1 = 0.1 s: each doStep ends where the FMU's own steps put it (it "
+            "says it can handle a variable communication step); Ts values that work with substeps=1: 0.04, "
             "0.08, 0.12 s (any multiple of 0.04 s)")):
         FMU("plant", {"path": str(path)}, 0.1)
     FMU("plant", {"path": str(path), "substeps": 5}, 0.2)
@@ -516,7 +519,8 @@ def test_non_finite_output_stops_the_run_whatever_the_limit(fmus):
     with pytest.raises(StepError, match="^" + re.escape(
             "FMU 'FMU3Model.fmu' at t=0 s: output 'output' = inf is not finite: its internal solver diverged "
             "at a step of Ts/substeps = 0.1 s (raise 'substeps' or lower Ts)") + "$"):
-        prepare(blk, {}, 1)
+        prepare(blk, {"input": 1}, 1)
+        blk.output(0.0, [np.array([[1e308]])])  # initialization ends at the first sample, with u(0)
     assert blk._fmu is None  # a failed initialization frees the instance itself
 
 
