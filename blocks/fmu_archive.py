@@ -1,9 +1,14 @@
 """FMU archives: safe opening, extraction once into a cache, platform binaries.
 
 An FMU is a zip archive. Before anything reads it, :func:`check_archive`
-rejects a file that is not a zip, a zip without ``modelDescription.xml``, and
-any entry that would land outside the extraction folder (a ``..`` component,
-an absolute path, a drive letter, a backslash separator).
+rejects a path that is not a regular file (a folder, ``/dev/zero``, a FIFO),
+a file that is not a zip, a zip without ``modelDescription.xml``, any entry
+that would land outside the extraction folder (a ``..`` component, an
+absolute path, a drive letter, a backslash separator), a symbolic-link entry,
+and an archive whose entries inflate to more than :data:`MAX_EXTRACTED`
+bytes (2 GiB; ``$FMU_RUNNER_MAX_EXTRACT`` in bytes overrides it). Extraction
+counts the bytes it writes as well, so a lying size field does not get past
+the cap.
 
 :func:`extract` unpacks an FMU into ``<cache>/<sha256 of the file>/``, where
 ``<cache>`` is ``$FMU_RUNNER_CACHE`` or ``~/.cache/fmu-runner/``. The key is
@@ -22,12 +27,21 @@ import hashlib
 import os
 import re
 import shutil
+import stat
 import tempfile
 import zipfile
 from pathlib import Path, PurePosixPath
 
 ENV_VAR = "FMU_RUNNER_CACHE"
+MAX_EXTRACTED = 2 << 30
+MAX_ENV_VAR = "FMU_RUNNER_MAX_EXTRACT"
 _DRIVE = re.compile(r"^[A-Za-z]:")
+
+
+def max_extracted() -> int:
+    """The extraction cap in bytes: ``$FMU_RUNNER_MAX_EXTRACT`` if set, else :data:`MAX_EXTRACTED`."""
+    env = os.environ.get(MAX_ENV_VAR)
+    return int(env) if env and env.isdigit() else MAX_EXTRACTED
 
 
 class FMUFileError(ValueError):
@@ -41,6 +55,7 @@ def cache_root() -> Path:
 
 
 def file_sha256(path: str | os.PathLike) -> str:
+    _check_regular(path)
     digest = hashlib.sha256()
     with open(path, "rb") as f:
         for chunk in iter(lambda: f.read(1 << 20), b""):
@@ -65,24 +80,44 @@ def check_archive(path: str | os.PathLike) -> list[str]:
     Raises FMUFileError with a one-line reason otherwise.
     """
     label = Path(path).name
-    if not os.path.exists(path):
-        raise FMUFileError(f"FMU file '{path}' does not exist")
-    if os.path.isdir(path):
-        raise FMUFileError(f"FMU '{label}' is a folder, not an FMU file")
+    _check_regular(path)
     try:
         with zipfile.ZipFile(path) as zf:
-            names = zf.namelist()
+            infos = zf.infolist()
+            names = [i.filename for i in infos]
     except zipfile.BadZipFile:
         raise FMUFileError(f"FMU '{label}' is not a zip archive (an FMU is a zip file)") from None
     except OSError as exc:
         raise FMUFileError(f"FMU '{label}' cannot be read: {exc.strerror or exc}") from None
-    for name in names:
-        reason = unsafe_entry(name)
+    for info in infos:
+        reason = unsafe_entry(info.filename)
+        if reason is None and stat.S_ISLNK(info.external_attr >> 16):
+            reason = "is a symbolic link"
         if reason:
-            raise FMUFileError(f"FMU '{label}' has an unsafe entry '{name}' that {reason}; refusing to extract it")
+            raise FMUFileError(f"FMU '{label}' has an unsafe entry '{info.filename}' that {reason}; "
+                               "refusing to extract it")
+    total, cap = sum(i.file_size for i in infos), max_extracted()
+    if total > cap:
+        raise FMUFileError(f"FMU '{label}' inflates to {total} bytes, more than the {cap}-byte cap "
+                           f"(set {MAX_ENV_VAR} to raise it)")
     if "modelDescription.xml" not in names:
         raise FMUFileError(f"FMU '{label}' has no modelDescription.xml at the top level of the archive")
     return names
+
+
+def _check_regular(path: str | os.PathLike) -> None:
+    """Refuse a path that is not a regular file before anything opens it."""
+    label = Path(path).name
+    try:
+        mode = os.stat(path).st_mode
+    except FileNotFoundError:
+        raise FMUFileError(f"FMU file '{path}' does not exist") from None
+    except OSError as exc:
+        raise FMUFileError(f"FMU '{label}' cannot be read: {exc.strerror or exc}") from None
+    if stat.S_ISDIR(mode):
+        raise FMUFileError(f"FMU '{label}' is a folder, not an FMU file")
+    if not stat.S_ISREG(mode):
+        raise FMUFileError(f"FMU '{path}' is not a regular file (a device, FIFO or socket)")
 
 
 def read_description(path: str | os.PathLike):
@@ -124,6 +159,7 @@ def extract(path: str | os.PathLike, root: str | os.PathLike | None = None) -> P
     except OSError as exc:
         raise FMUFileError(f"cannot create the FMU cache folder '{root}': {exc.strerror or exc}"
                            f" (set {ENV_VAR} to a writable folder)") from None
+    written, cap = 0, max_extracted()
     try:
         base = tmp.resolve()
         with zipfile.ZipFile(path) as zf:
@@ -133,7 +169,7 @@ def extract(path: str | os.PathLike, root: str | os.PathLike | None = None) -> P
                 dest = (base / info.filename).resolve()
                 if dest != base and base not in dest.parents:
                     raise FMUFileError(f"FMU '{Path(path).name}' has an unsafe entry '{info.filename}'")
-                zf.extract(info, base)
+                written = _extract_capped(zf, info, dest, written, cap, Path(path).name)
         try:
             os.rename(tmp, target)
         except OSError as exc:
@@ -145,6 +181,23 @@ def extract(path: str | os.PathLike, root: str | os.PathLike | None = None) -> P
         if tmp.exists():
             shutil.rmtree(tmp, ignore_errors=True)
     return target
+
+
+def _extract_capped(zf: zipfile.ZipFile, info: zipfile.ZipInfo, dest: Path, written: int, cap: int,
+                    label: str) -> int:
+    """Write one entry as a plain file or folder, counting the bytes against ``cap``."""
+    if info.is_dir():
+        dest.mkdir(parents=True, exist_ok=True)
+        return written
+    dest.parent.mkdir(parents=True, exist_ok=True)
+    with zf.open(info) as src, open(dest, "wb") as out:
+        for chunk in iter(lambda: src.read(1 << 20), b""):
+            written += len(chunk)
+            if written > cap:
+                raise FMUFileError(f"FMU '{label}' inflates to more than the {cap}-byte cap "
+                                   f"(set {MAX_ENV_VAR} to raise it)")
+            out.write(chunk)
+    return written
 
 
 _LIB_EXTENSIONS = (".so", ".dll", ".dylib")

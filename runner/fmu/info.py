@@ -36,6 +36,9 @@ def fmu_info_text(path: str | os.PathLike) -> str:
         me = md.modelExchange
         interfaces.append(f"model exchange ({me.modelIdentifier}: {md.numberOfContinuousStates} states, "
                           f"{md.numberOfEventIndicators} event indicators)")
+    se = getattr(md, "scheduledExecution", None)
+    if se is not None:
+        interfaces.append(f"scheduled execution ({se.modelIdentifier})")
     lines.append("interfaces    " + ("; ".join(interfaces) if interfaces else "none"))
     platforms = binary_platforms(path)
     text = ", ".join(platforms) if platforms else "none"
@@ -51,11 +54,11 @@ def fmu_info_text(path: str | os.PathLike) -> str:
         lines.append("default exp.  none")
     if md.fmiMajorVersion not in (2, 3):
         problem = f"the FMU block runs FMI 2.0 and 3.0, this is {md.fmiVersion}"
-    elif md.fmiMajorVersion == 3 and md.coSimulation is None:
-        problem = "the FMU block runs FMI 3.0 co-simulation only, this FMU has model exchange"
+    elif md.coSimulation is None and md.modelExchange is None:
+        problem = ("it has scheduled execution only, which the FMU block does not run"
+                   if getattr(md, "scheduledExecution", None) is not None else "it has no interface")
     else:
-        problem = check_platform(md, path, label=path.name,
-                                 interface="cosimulation" if md.fmiMajorVersion == 3 else None)
+        problem = check_platform(md, path, label=path.name)
     if problem:
         lines.append(f"runs here     no: {problem}")
     else:

@@ -251,3 +251,64 @@ def test_fixed_internal_step_is_refused_where_the_fmu_cannot_vary_its_step(event
                                          r"which does not divide .* Ts values that work with substeps=1: "
                                          r"0\.006, 0\.009, 0\.012 s \(any multiple of 0\.003 s\)$"):
         FMU("stair", {"path": str(path), "interface": "cosimulation"}, 0.01)
+
+
+# -- 7: archives ----------------------------------------------------------------------------
+
+def symlink_entry(name: str, target: str):
+    import zipfile
+
+    info = zipfile.ZipInfo(name)
+    info.external_attr = (0o120777 << 16)
+    return info, target
+
+
+def test_symlink_entries_are_refused(event_fmus, tmp_path):
+    import zipfile
+
+    src = event_fmus["Stair", "2.0"]
+    for name in ("resources/link", "binaries/linux64"):
+        dest = tmp_path / "Linked.fmu"
+        rewrite_fmu(src, dest)
+        with zipfile.ZipFile(dest, "a") as zf:
+            info, target = symlink_entry(name, "/etc")
+            zf.writestr(info, target)
+        with pytest.raises(BlockError, match=f"^FMU 'Linked.fmu' has an unsafe entry '{name}' that is a "
+                                             "symbolic link; refusing to extract it$"):
+            FMU("stair", {"path": str(dest)}, 0.1)
+
+
+def test_extraction_is_capped(event_fmus, tmp_path, monkeypatch):
+    dest = rewrite_fmu(event_fmus["Stair", "2.0"], tmp_path / "Big.fmu", extra={"resources/zeros": bytes(1 << 20)})
+    monkeypatch.setenv("FMU_RUNNER_MAX_EXTRACT", str(1 << 19))
+    with pytest.raises(BlockError, match=r"^FMU 'Big.fmu' inflates to \d+ bytes, more than the 524288-byte cap "
+                                         r"\(set FMU_RUNNER_MAX_EXTRACT to raise it\)$"):
+        FMU("stair", {"path": str(dest)}, 0.1)
+
+
+@pytest.mark.parametrize("kind", ["device", "fifo"])
+def test_a_path_that_is_not_a_regular_file_is_refused_before_reading(tmp_path, kind):
+    import os
+
+    path = "/dev/zero" if kind == "device" else str(tmp_path / "pipe.fmu")
+    if kind == "fifo":
+        os.mkfifo(path)  # opening it for reading would block forever
+    with pytest.raises(BlockError, match=f"^FMU '{path}' is not a regular file \\(a device, FIFO or socket\\)$"):
+        FMU("plant", {"path": path}, 0.1)
+
+
+def test_fmu_info_on_scheduled_execution_only(event_fmus, tmp_path):
+    from runner.fmu.info import fmu_info_text
+
+    def scheduled(xml: str) -> str:
+        xml = xml.replace('<ModelExchange modelIdentifier="Stair"/>', "")
+        start = xml.index("<CoSimulation")
+        end = xml.index("/>", start) + 2
+        return xml[:start] + '<ScheduledExecution modelIdentifier="Stair"/>' + xml[end:]
+
+    path = rewrite_fmu(event_fmus["Stair", "3.0"], tmp_path / "Scheduled.fmu", edit_xml=scheduled)
+    text = fmu_info_text(path)
+    assert "runs here     no: it has scheduled execution only, which the FMU block does not run" in text
+    with pytest.raises(BlockError, match=r"^FMU 'Scheduled.fmu' offers neither co-simulation nor model exchange "
+                                         r"\(it has scheduled execution only, which the FMU block does not run\)$"):
+        FMU("stair", {"path": str(path)}, 0.1)
