@@ -457,7 +457,7 @@ class _Compiler:
         # Python's recursion limit.
         self.depth += 1
         if self.depth > MAX_EXPRESSION_DEPTH:
-            raise ExpressionError(_TOO_DEEP, self.col(node))
+            raise self.refuse(node, _TOO_DEEP)
         try:
             return method(node)
         finally:

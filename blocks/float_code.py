@@ -147,9 +147,11 @@ class _FloatCode:
         return any(isinstance(n, ast.Name) and n.id in self.variables for n in ast.walk(node))
 
     def constant(self, node: ast.AST):
-        """A subexpression without variables, evaluated now as numpy evaluates it."""
+        """A subexpression without variables, evaluated now as numpy evaluates it (an
+        overflow gives inf, as in the numpy form, without numpy's warning)."""
         try:
-            return self.compiler.compile(node)(self.namespace)
+            with np.errstate(all="ignore"):
+                return self.compiler.compile(node)(self.namespace)
         except ExpressionError as exc:
             raise self.refuse(f"a constant that fails to evaluate ({exc})") from None
 

@@ -11,6 +11,7 @@ Per step k, with ``t_k = k * Ts`` (computed from k, never accumulated):
 
 from __future__ import annotations
 
+import functools
 from typing import Callable
 
 import numpy as np
@@ -24,6 +25,20 @@ from runner.errors import SimulationError
 Sink = Callable[[int, float, np.ndarray], None]
 
 
+def _quiet(loop):
+    """``loop`` with numpy's floating-point warnings off: a NaN or an infinity is reported
+    once, as the non-finite signal it makes (one line, exit 1), not as a warning printed
+    with a source line for each operation on the way."""
+
+    @functools.wraps(loop)
+    def run(*args, **kwargs):
+        with np.errstate(all="ignore"):
+            return loop(*args, **kwargs)
+
+    return run
+
+
+@_quiet
 def step_loop(plan: Plan, sink: Sink | None = None, progress: Callable[[int], None] | None = None,
               progress_every: int = 0, check_finite: bool = True) -> int:
     """Run every step of ``plan``; return the number of samples taken (n_steps + 1).
@@ -90,6 +105,7 @@ def _non_finite_port(plan: Plan) -> Port | None:
     return None
 
 
+@_quiet
 def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable[[int], None] | None = None) -> int:
     """:func:`step_loop` through a compiled step (:mod:`runner.engine.compile`), same contract.
 
