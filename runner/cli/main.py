@@ -17,6 +17,8 @@ from runner.cli.draw import add_draw_command
 from runner.cli.exits import EXIT_INPUT, EXIT_INTERRUPT, EXIT_OK, EXIT_SIM, print_error
 from runner.cli.fmu import add_fmu_commands
 from runner.cli.info import add_info_command
+from runner.cli.linearize import add_linearize_command
+from runner.cli.margins import add_margins_command
 from runner.cli.plot import add_plot_commands
 from runner.cli.run import add_run_command
 from runner.cli.ssp import add_ssp_commands
@@ -73,6 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                                      description="Block-diagram and FMU co-simulation runtime for control design.")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for add in (add_run_command, add_validate_command, add_blocks_command, add_info_command, add_fmu_commands,
-                add_plot_commands, add_sweep_command, add_draw_command, add_ssp_commands):
+                add_plot_commands, add_sweep_command, add_draw_command, add_ssp_commands,
+                add_linearize_command, add_margins_command):
         add(sub, common)
     return parser
