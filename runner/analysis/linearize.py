@@ -16,7 +16,9 @@ discrete-time (Ts) model
 with ``A = df/dx``, ``B = df/dd``, ``C = dh/dx``, ``D = dh/dd`` by central
 differences, ``(f(v + h_j e_j) - f(v - h_j e_j)) / (2 h_j)`` with the step
 ``h_j = STEP (1 + |v_j|)`` on each component ``v_j`` (exact to rounding for the
-linear blocks; the plants' RK4 step is smooth). Non-float state (a reset edge
+linear blocks; the plants' RK4 step is smooth), divided by ``SHRINK`` until the
+differences of two steps agree to 1e-5 where a step reached a limit (a saturation
+close to the operating point). Non-float state (a reset edge
 detector, a noise generator) is restored with the rest before each evaluation,
 so noise draws are the same in every evaluation and cancel.
 
@@ -42,6 +44,8 @@ from runner.errors import InputError
 
 #: Relative central-difference step: ``h = STEP (1 + |v|)``.
 STEP = 1e-6
+#: The step is divided by SHRINK (at most SHRINK_TRIES times) until two steps agree.
+SHRINK, SHRINK_TRIES = 10.0, 4
 
 
 @dataclass(frozen=True)
@@ -86,7 +90,7 @@ def signal(diagram: Diagram, ref: str, option: str) -> Signal:
 
 
 def operating_plan(diagram: Diagram, at: float) -> tuple[Plan, int]:
-    """The plan run to step ``K = round(at / Ts)``: every block holds ``x_K``, the buffer step K's outputs.
+    """The plan run up to step ``K = round(at / Ts)``: every block holds ``x_K``, before step K's outputs.
 
     Raises InputError when ``at`` is outside ``[0, t_final]``, a block runs slower than
     Ts or cannot save its state.
@@ -104,9 +108,13 @@ def operating_plan(diagram: Diagram, at: float) -> tuple[Plan, int]:
             raise InputError(f"{diagram.file}: block '{block_id}': {exc}, so the diagram cannot be "
                              f"linearized") from None
     K = int(round(at / diagram.Ts))
-    plan = compile_plan(dataclasses.replace(diagram, t_final=K * diagram.Ts))
+    plan = compile_plan(dataclasses.replace(diagram, t_final=max(K - 1, 0) * diagram.Ts))
     try:
-        step_loop(plan)
+        if K > 0:
+            # steps 0..K-1 and the last one's update: the engine's loop stops before it
+            step_loop(plan)
+            for blk, _, u in plan.updates:
+                blk.update((K - 1) * diagram.Ts, u)
     except BaseException:
         plan.finalize()
         raise
@@ -134,8 +142,11 @@ class StepMap:
         self.bounds = np.concatenate([[0], np.cumsum(sizes)]).astype(int)
         self.x0 = np.concatenate([np.ravel(self.snapshot[i][name]) for i, name, _ in self.layout]
                                  or [np.zeros(0)])
-        self.operating = {s: self._read(s, {}) for s in inputs}
         self.input_slices = _slices([s.width for s in inputs])
+        # the signals on the trajectory at step K: one unperturbed step with the loop closed
+        self.open_at, self.operating = None, {}
+        self(self.x0, np.zeros(sum(s.width for s in inputs)))
+        self.open_at, self.operating = open_at, dict(self._upstream)
 
     def state_names(self) -> list[str]:
         names = []
@@ -152,13 +163,8 @@ class StepMap:
         upstream: dict[Signal, np.ndarray] = {}
         seen: dict[str, list[np.ndarray]] = {}
         for blk, _, u, ys in self.plan.outputs:
-            u = list(u)
-            for s, sl in zip(self.inputs, self.input_slices):
-                if s.is_input and s.block == blk.name:
-                    j = [p.name for p in blk.input_ports].index(s.port)
-                    upstream[s] = u[j].copy()
-                    u[j] = self._base(s, u[j]) + d[sl]
-            seen[blk.name] = u
+            seen[blk.name] = u = list(u)
+            self._inject_inputs(blk, d, seen, upstream)
             for v, value in zip(ys, blk.output(self.t, u)):
                 v[...] = value
             for s, sl in zip(self.inputs, self.input_slices):
@@ -166,6 +172,10 @@ class StepMap:
                     view = ys[[p.name for p in blk.output_ports].index(s.port)]
                     upstream[s] = view.copy()
                     view[...] = self._base(s, view) + d[sl]
+        # a block without feedthrough may run before what drives it: its update sees the final value
+        for blk in self.plan.blocks:
+            self._inject_inputs(blk, d, seen, upstream)
+        self._upstream = upstream
         if not np.isfinite(S).all():
             raise InputError(f"{self.plan.diagram.file}: a perturbation of the state at t = {self.t:g} s "
                              f"makes a signal non-finite; the diagram cannot be linearized there")
@@ -174,6 +184,16 @@ class StepMap:
         for blk, _, u in self.plan.updates:
             blk.update(self.t, seen[blk.name])
         return self._flat(), y
+
+    def _inject_inputs(self, blk: Block, d: np.ndarray, seen: dict[str, list[np.ndarray]],
+                       upstream: dict[Signal, np.ndarray]) -> None:
+        """Replace ``blk``'s perturbed inputs by the driving signal as it is now (or the operating value) plus ``d``."""
+        for s, sl in zip(self.inputs, self.input_slices):
+            if s.is_input and s.block == blk.name:
+                a, w = self.plan.offsets[self.plan.diagram.wiring[(s.block, s.port)]]
+                upstream[s] = self.plan.S[:, a:a + w].copy()
+                j = [p.name for p in blk.input_ports].index(s.port)
+                seen[blk.name][j] = self._base(s, upstream[s]) + d[sl]
 
     def _base(self, s: Signal, value: np.ndarray) -> np.ndarray:
         return self.operating[s] if s == self.open_at else value
@@ -220,15 +240,26 @@ def jacobians(step: StepMap) -> tuple[np.ndarray, ...]:
     d0 = np.zeros(sum(s.width for s in step.inputs))
     d_scale = np.concatenate([step.operating[s][0] for s in step.inputs] or [np.zeros(0)])
 
-    def column(j: int, on_state: bool) -> np.ndarray:
+    def difference(j: int, on_state: bool, h: float) -> np.ndarray:
         vector = x0 if on_state else d0
-        h = STEP * (1 + abs(x0[j] if on_state else d_scale[j]))
         ends = []
         for sign in (1, -1):
             moved = vector.copy()
             moved[j] += sign * h
             ends.append(np.concatenate(step(moved, d0) if on_state else step(x0, moved)))
         return (ends[0] - ends[1]) / (2 * h)
+
+    def column(j: int, on_state: bool) -> np.ndarray:
+        h = STEP * (1 + abs(x0[j] if on_state else d_scale[j]))
+        col = difference(j, on_state, h)
+        # a step that reaches a limit (a saturation near the operating point) changes the
+        # difference with the step: shrink it until two steps agree
+        for _ in range(SHRINK_TRIES):
+            finer = difference(j, on_state, h / SHRINK)
+            if np.linalg.norm(finer - col) <= 1e-5 * np.linalg.norm(finer) + 1e-10:
+                return finer
+            h, col = h / SHRINK, finer
+        return col
 
     n = x0.size
     ny = sum(s.width for s in step.outputs)
