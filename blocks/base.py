@@ -363,6 +363,11 @@ class Block(ABC):
     def finalize(self) -> None:
         """Release resources (files, FMU instances) at the end of a run or on error."""
 
+    def loop_hint(self) -> str | None:
+        """How a parameter of this block removes its direct feedthrough, for an algebraic loop's
+        message (None: no parameter does)."""
+        return None
+
 
 class SourceBlock(Block):
     """A block without inputs: ``y = f(t)``."""

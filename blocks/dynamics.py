@@ -34,6 +34,13 @@ def _per_channel(name: str, value, width: int) -> np.ndarray:
     return np.broadcast_to(arr, (width,)).copy()
 
 
+def _zoh_hint(method: str, strictly_proper: bool) -> str | None:
+    """The loop hint of a Tustin-discretized LTI block that ZOH leaves without feedthrough."""
+    if method == "tustin" and strictly_proper:
+        return 'give it "method": "zoh" (exact for a held input, no feedthrough when D = 0)'
+    return None
+
+
 def _fmt(value) -> str:
     arr = np.asarray(value, dtype=float).reshape(-1)
     return str(arr[0] if arr.size == 1 else arr.tolist())
@@ -338,6 +345,9 @@ class TransferFunction(DiscreteBlock):
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self.x = self.sys.next_state(self.x, u[0][..., None])
 
+    def loop_hint(self) -> str | None:
+        return _zoh_hint(self.p["method"], len(self.num) < len(self.den) or not np.any(self.num))
+
     def emit(self, g) -> None:
         for c, yc in enumerate(g.y[0]):
             uc = component(g.u[0], c)
@@ -461,6 +471,9 @@ class StateSpace(DiscreteBlock):
 
     def update(self, t: float, u: list[np.ndarray]) -> None:
         self.x = self.sys.next_state(self.x, u[0])
+
+    def loop_hint(self) -> str | None:
+        return _zoh_hint(self.p["method"], not np.any(self.p["D"]))
 
     def emit(self, g) -> None:
         self.sys.emit(g, [g.state(v) for v in self.x[0]], g.u[0], g.y[0])

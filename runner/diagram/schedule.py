@@ -20,10 +20,15 @@ Port = tuple[str, str]
 class AlgebraicLoop(ValueError):
     """A cycle of direct-feedthrough dependencies; ``path`` lists its ports."""
 
-    def __init__(self, path: list[str]):
+    def __init__(self, path: list[str], blocks: dict[str, Block] | None = None):
         self.path = path
+        # a parameter that removes a block's feedthrough keeps the dynamics; a UnitDelay changes them
+        blocks = blocks or {}
+        hints = [f"'{b}': {blocks[b].loop_hint()}" for b in dict.fromkeys(p.split(".")[0] for p in path)
+                 if b in blocks and blocks[b].loop_hint()]
         super().__init__("algebraic loop: " + " -> ".join(path)
-                         + " (break it with a block without direct feedthrough, e.g. UnitDelay)")
+                         + (f" (break it: {'; '.join(hints)})" if hints
+                            else " (break it with a block without direct feedthrough, e.g. UnitDelay)"))
 
 
 def port_graph(blocks: dict[str, Block], wiring: dict[Port, Port]) -> nx.DiGraph:
@@ -50,7 +55,7 @@ def schedule(blocks: dict[str, Block], wiring: dict[Port, Port]) -> list[str]:
     graph = port_graph(blocks, wiring)
     cycle = _first_cycle(graph, list(blocks))
     if cycle:
-        raise AlgebraicLoop(cycle)
+        raise AlgebraicLoop(cycle, blocks)
     position = {b: i for i, b in enumerate(blocks)}
     # Block level: a block's outputs come from one call, so it waits for every
     # input that feeds any of its outputs.
@@ -68,7 +73,7 @@ def schedule(blocks: dict[str, Block], wiring: dict[Port, Port]) -> list[str]:
         # one call, so an output without feedthrough fed back to an input that
         # feeds another of its outputs still loops at block level.
         cycle = [a for a, _ in nx.find_cycle(block_graph)]
-        raise AlgebraicLoop(cycle + [cycle[0]]) from None
+        raise AlgebraicLoop(cycle + [cycle[0]], blocks) from None
 
 
 def _first_cycle(graph: nx.DiGraph, block_order: list[str]) -> list[str] | None:
