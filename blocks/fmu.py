@@ -1,7 +1,8 @@
 """An FMU (Functional Mock-up Unit) from any tool as a block.
 
-The block runs an FMI 2.0 co-simulation, FMI 3.0 co-simulation or FMI 2.0
-model-exchange FMU through fmpy's low-level API. Its ports come from the
+The block runs an FMI 2.0 or 3.0 co-simulation or model-exchange FMU through
+fmpy's low-level API. An FMU is native code: its shared library runs inside
+the process with the user's rights when the run starts. Its ports come from the
 model description: every ``causality="input"`` variable is an input port,
 every ``causality="output"`` variable an output port, each as wide as the
 variable (1 for a scalar, the element count of an FMI 3.0 array). Real /
@@ -44,30 +45,47 @@ a co-simulation FMU breaks algebraic loops like a native plant does.
 is a one-step method at the communication step (OpenModelica's explicit
 Euler): the same Ts then runs stably. A fixed internal step
 (``fixedInternalStepSize`` in FMI 3.0; the default experiment's ``stepSize``
-for an FMU that cannot handle a variable communication step) must divide
-``Ts/substeps``; otherwise setup fails, naming Ts values that would work.
+for an FMU that cannot handle a variable communication step) that does not
+divide ``Ts/substeps`` fails setup, naming Ts values that would work, when
+the FMU cannot vary its communication step; otherwise it is a
+:class:`FMUWarning` and the FMU steps as it does under fmpy.
 
 Model exchange
 --------------
-The block integrates the FMU's continuous states itself with RK4, ``substeps``
-steps per sample with the inputs held (like the native plants), calling
-``setTime``/``setContinuousStates``/``getDerivatives`` at every stage and
-``completedIntegratorStep`` after every step. A substep is shortened to end
-exactly at a time event; state events (an event indicator changing sign) are
-detected at substep ends and handled there, i.e. located to within
-``Ts/substeps``; discrete inputs (Integer, Boolean, discrete Real) that
-change at a sample hit are an event at that hit, since FMI 2.0 lets them
-change only in event mode. The inputs are set once per sample and keep their
-values through the RK4 stages. Outputs are computed from the state and the
-inputs at ``t``: an output has feedthrough from the inputs the model structure
-says it depends on (all inputs if it says nothing); without feedthrough the
-inputs are set in ``update()``, as the engine may ask for the outputs before
-this sample's inputs exist.
+FMI 2.0 and 3.0. The block integrates the FMU's continuous states itself with
+RK4, ``substeps`` steps per sample with the inputs held (like the native
+plants), calling ``setTime``/``setContinuousStates``/``getDerivatives`` at
+every stage and ``completedIntegratorStep`` after every step where the FMU
+asks for it. A substep ends exactly at a time event (``nextEventTime``); a
+state event (an event indicator changing sign) is located inside the substep
+to ``1e-10 * Ts`` by re-integration from the substep start and handled there
+with the full event iteration (:mod:`blocks.fmu_me`). Outputs are still
+logged at ``k*Ts``. Discrete inputs (Integer, Boolean, discrete Real) that
+change at a sample hit are an event at that hit, since they may change only in
+event mode. Outputs are computed from the state and the inputs at ``t``: an
+output has feedthrough from the inputs the model structure says it depends on
+(all inputs if it says nothing); without feedthrough the inputs are set in
+``update()``, as the engine may ask for the outputs before this sample's
+inputs exist.
+
+Start
+-----
+Initialization mode ends at the first sample: the inputs u(0) are set before
+``exitInitializationMode`` when an output depends on them (for co-simulation,
+a dependency the model structure declares), so the first outputs reflect u(0)
+as fmpy's do. Co-simulation outputs after that are those of the last doStep.
+
+Termination
+-----------
+An FMU that asks to terminate (FMI 2.0 ``fmi2Discard`` with ``fmi2Terminated``,
+FMI 3.0 ``terminateSimulation``, or the event iteration's request) ends the run
+normally with :class:`blocks.base.RunTerminated`: when the request comes at
+the end of a step, that sample is still logged; inside a step, the run ends
+with the sample before it. The run's status is "terminated".
 
 Failures
 --------
-A call returning Discard, Error or Fatal, an FMU that asks to terminate or
-returns early, a non-finite output or state, or an output beyond
+A call returning Discard, Error or Fatal, an FMU that returns early, a non-finite output or state, or an output beyond
 ``divergence_limit`` stops the run with :class:`blocks.base.StepError`: one
 line naming the FMU file, the time and the FMU's own last log messages
 (warnings and worse, from the FMI logger callback; OpenModelica prints its
@@ -330,6 +348,7 @@ class FMU(ModelExchange, DiscreteBlock):
         self._real_values = [self._float_of[id(g)][sl] for g, sl, _ in real]
         self._real_output_names = [port_name(var.name) for _, sl, var in real for _ in range(sl.stop - sl.start)]
         self._real_small = sum(len(v) for v in self._real_values) <= 16
+        self._limit = self.p["divergence_limit"]
 
     def _instantiate(self) -> None:
         kwargs = dict(guid=self._md.guid, unzipDirectory=str(self._unzipdir),
@@ -357,6 +376,7 @@ class FMU(ModelExchange, DiscreteBlock):
             group.bind(fmu, self._fmi3)
         self._getters = [(g.get, g.get_name) for g in self._out_groups]
         self._fmi2_do_step = None if self._fmi3 or self._me else fmu.dll.fmi2DoStep
+        self._component = fmu.component
 
     def _start_run(self) -> None:
         """Start values, then initialization mode; it ends at step 0 (:meth:`_end_initialization`)."""
@@ -443,7 +463,8 @@ class FMU(ModelExchange, DiscreteBlock):
         if self._stop_at is not None:
             raise RunTerminated(self._terminated_text(self._stop_at))
         try:
-            self._set_inputs(t, u)
+            if self._in_map:
+                self._set_inputs(t, u)
             if self._me:
                 self._step_me(t)
                 return
@@ -506,7 +527,7 @@ class FMU(ModelExchange, DiscreteBlock):
             if early:
                 self._fail(f"fmi3DoStep({t:.6g}, {h:.6g}) returned early at t={last:.6g} s", t)
             return
-        status = self._fmi2_do_step(fmu.component, t, h, 1)
+        status = self._fmi2_do_step(self._component, t, h, 1)
         if status > 1:
             if status == 2:
                 if self._fmi2_status(fmu.getBooleanStatus, 3, False):  # fmi2Terminated
@@ -555,19 +576,20 @@ class FMU(ModelExchange, DiscreteBlock):
             self._call(g.set, g.set_name, t)
 
     def _read_outputs(self, t: float) -> None:
-        call = self._call
         for get, name in self._getters:
-            call(get, name, t)
+            status = get()
+            if status > 1:
+                self._call(lambda: status, name, t)
         for src, dst in self._converted:
             dst[:] = src
         if self._real_values:
             # one cheap sum of magnitudes in the common case (NaN and inf fail the comparison,
             # even with an infinite limit); only then the full check, which names the output
             if self._real_small:
-                total = sum(abs(x) for v in self._real_values for x in v.tolist())
+                total = sum(sum(map(abs, v.tolist())) for v in self._real_values)
             else:
                 total = sum(float(np.abs(v).sum()) for v in self._real_values)
-            if not total < self.p["divergence_limit"]:
+            if not total < self._limit:
                 self._check_values("output", self._real_output_names, np.concatenate(self._real_values), t)
 
     def _check_values(self, what: str, names: list[str], values: np.ndarray, t: float) -> None:

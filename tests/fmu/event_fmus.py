@@ -7,7 +7,8 @@ co-simulation (``runner.fmu.build.build_event_fmu``):
 * ``Stair``: integer output n counting time events every ``period``, state x with
   x' = n, a termination request at the ``n_stop``-th event;
 * ``Feedthrough``: one input per type, each output equal to its input (FMI 3.0:
-  every numeric type, Boolean, Enumeration and a 2x3 Float64 array).
+  every numeric type, Boolean, Enumeration and a 2x3 Float64 array);
+* ``VanDerPol``: two states, both outputs (``bench/fmu.py``).
 
 A variable is ``(name, vr, type, causality, variability, initial, start, extra)``
 with the FMI 3.0 type name; ``extra`` holds ``derivative`` (the state's vr),
@@ -65,10 +66,21 @@ def _feedthrough(fmi3: bool):
     return variables
 
 
+def _vanderpol():
+    return [
+        ("x0", 0, "Float64", "output", "continuous", None, None, {}),
+        ("x1", 1, "Float64", "output", "continuous", None, None, {}),
+        ("der(x0)", 2, "Float64", "local", "continuous", None, None, {"derivative": 0}),
+        ("der(x1)", 3, "Float64", "local", "continuous", None, None, {"derivative": 1}),
+        ("mu", 4, "Float64", "parameter", "fixed", "exact", 1.0, {}),
+    ]
+
+
 MODELS = {
     "BouncingBall": ("ball.c", _ball, 1),
     "Stair": ("stair.c", _stair, 0),
     "Feedthrough": ("feedthrough.c", _feedthrough, 0),
+    "VanDerPol": ("vanderpol.c", _vanderpol, 0),
 }
 
 
