@@ -541,8 +541,10 @@ def _names_used(value: Any) -> set[str]:
     """The names the expression strings in a JSON value use (none for refused syntax)."""
     from blocks.expression import ExpressionError, names_in
 
-    if isinstance(value, list):
-        return set().union(*map(_names_used, value)) if value else set()
+    if isinstance(value, (list, dict)):
+        # a mapping parameter (a Function's params, an FMU's start values) uses its values' names
+        values = list(value.values()) if isinstance(value, dict) else value
+        return set().union(*map(_names_used, values)) if values else set()
     if not isinstance(value, str):
         return set()
     try:
