@@ -154,11 +154,16 @@ class Panel:
 
 def _component_lines(name: str, values: np.ndarray, style: dict | None = None,
                      names: list[str] | None = None, role: str = "") -> list[Line]:
-    """One line per component, labelled ``name[i] (state name) (role)``."""
+    """One line per component, labelled ``name[i] (state name) (role)``.
+
+    The components of a vector take the colour cycle's colours in order (``style``'s
+    colour is for a scalar), so component i of a reference and of its output match.
+    """
     role = f" ({role})" if role else ""
     if values.shape[1] == 1:
         return [Line(name + role, values[:, 0], dict(style or {}))]
-    return [Line(f"{name}[{i}]" + (f" ({names[i]})" if names else "") + role, values[:, i], dict(style or {}))
+    return [Line(f"{name}[{i}]" + (f" ({names[i]})" if names else "") + role, values[:, i],
+                 {**(style or {}), "color": f"C{i % 10}"})
             for i in range(values.shape[1])]
 
 
