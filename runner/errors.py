@@ -42,6 +42,16 @@ class InputError(Exception):
     """A bad command-line input (missing file, bad option value): exit code 2."""
 
 
+class OutputError(InputError):
+    """An output path that cannot be written (not a regular file, a folder that cannot be
+    created or written): exit code 2, before anything runs."""
+
+
+class LogWriterError(RuntimeError):
+    """A log that could not be written (its writer process failed, died or stopped
+    answering, or the disk is full); the message says what became of the file."""
+
+
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C (SIGINT), raised by the command line's own handler.
 
@@ -51,7 +61,26 @@ class Interrupted(KeyboardInterrupt):
     (return code -2) even after the command caught it and chose exit code 130.
     """
 
+    #: How the run's log and the command line name the stop.
+    reason = "interrupted (Ctrl-C)"
+    #: The command's exit code (128 + the signal's number, as a shell reports it).
+    exit_code = 130
+
+
+class Terminated(Interrupted):
+    """SIGTERM (what ``kill``, ``timeout`` and a cancelled CI job send): handled as Ctrl-C,
+    the log finalized, exit code 143."""
+
+    reason = "terminated (SIGTERM)"
+    exit_code = 143
+
+
+STOP_SIGNALS = ("SIGINT", "SIGTERM")
+"""The signals a run turns into a finalized log, by name (SIGTERM may be missing on a platform)."""
+
 
 def raise_interrupted(signum, frame) -> None:
-    """SIGINT handler: raise :class:`Interrupted` where the main thread is."""
-    raise Interrupted()
+    """SIGINT/SIGTERM handler: raise :class:`Interrupted` or :class:`Terminated` where the main thread is."""
+    import signal
+
+    raise Terminated() if signum == getattr(signal, "SIGTERM", None) else Interrupted()

@@ -28,8 +28,15 @@ def wait_until(condition: Callable[[], bool], timeout: float = 60.0) -> bool:
     return True
 
 
+def part_files(path: Path) -> list[Path]:
+    """The temporary files of logs being written to ``path`` (``<name>.<random>.part``)."""
+    return sorted(path.parent.glob(f"{path.name}.*.part"))
+
+
 def messages_written(path: Path, enough: int | None = None) -> int:
     """Complete messages in an MCAP file that may still be growing (0 if it is not there).
+
+    ``path`` is the log's final path: while the log is written, its ``.part`` is read.
 
     Reads the records one by one up to the first one not yet whole, so a file whose
     writer has not finished (no footer, a chunk half written) counts what it holds. A
@@ -38,8 +45,9 @@ def messages_written(path: Path, enough: int | None = None) -> int:
     file, so a busy machine still sees a run while it is running.
     """
     count = 0
+    parts = part_files(path)
     try:
-        with open(path, "rb") as f:
+        with open(parts[0] if parts else path, "rb") as f:
             for record in StreamReader(f, emit_chunks=True).records:
                 if isinstance(record, MessageIndex):
                     count += len(record.records)

@@ -24,7 +24,7 @@ from runner.cli.run import add_run_command
 from runner.cli.ssp import add_ssp_commands
 from runner.cli.sweep import add_sweep_command
 from runner.cli.validate import add_validate_command
-from runner.errors import DiagramError, InputError, SimulationError, raise_interrupted
+from runner.errors import STOP_SIGNALS, DiagramError, InputError, Interrupted, SimulationError, raise_interrupted
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +34,8 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_INPUT
     in_main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGINT, raise_interrupted) if in_main_thread else None
+    stops = [getattr(signal, name) for name in STOP_SIGNALS if hasattr(signal, name)] if in_main_thread else []
+    previous = {signum: signal.signal(signum, raise_interrupted) for signum in stops}
     try:
         return args.handler(args)
     except DiagramError as exc:
@@ -51,6 +52,9 @@ def main(argv: list[str] | None = None) -> int:
         if args.debug:
             raise
         return EXIT_SIM
+    except Interrupted as exc:
+        print(f"\n{exc.reason}", file=sys.stderr)
+        return exc.exit_code
     except KeyboardInterrupt:
         print("\ninterrupted", file=sys.stderr)
         return EXIT_INTERRUPT
@@ -64,8 +68,8 @@ def main(argv: list[str] | None = None) -> int:
         print_error(f"internal error: {type(exc).__name__}: {exc} (run with --debug for the traceback)")
         return EXIT_SIM
     finally:
-        if previous is not None:
-            signal.signal(signal.SIGINT, previous)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
 
 
 def build_parser() -> argparse.ArgumentParser:

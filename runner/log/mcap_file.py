@@ -29,6 +29,7 @@ class FileSpec:
     """Everything needed to write one log file; plain data, so it pickles to a spawned process."""
 
     part_path: str
+    path: str  # where the finalized file goes
     library: str
     schemas: list[tuple[str, str, bytes]]  # (topic, schema name, schema JSON) per channel
     run: dict[str, str]
@@ -79,6 +80,7 @@ class _MessageAppender:
 
     def __init__(self, writer: Writer):
         self._chunk_builder = writer._Writer__chunk_builder
+        self.open_messages = lambda: self._chunk_builder.num_messages
         self._statistics = writer._Writer__statistics
         self._chunk_size = writer._Writer__chunk_size
         self._finalize_chunk = writer._Writer__finalize_chunk
@@ -203,6 +205,7 @@ class McapFile:
             self._writer.add_metadata("run", spec.run)
             self._writer.add_attachment(0, 0, DIAGRAM_ATTACHMENT, "application/json", spec.diagram)
             self._appender = _MessageAppender.attach(self._writer) if fast else None
+            self._messages = 0
         except BaseException:
             self._file.close()
             raise
@@ -217,6 +220,7 @@ class McapFile:
             return
         log_times = (np.rint(times * 1e9).astype(np.int64) + START_NS).tolist()
         seq_list = seqs.tolist()
+        self._messages += len(seq_list) * len(self._channel_ids)
         if self._appender is not None:
             self._appender.add(self._channel_ids, log_times, seq_list,
                                (text.split(b"\n") for text in texts))
@@ -226,6 +230,14 @@ class McapFile:
         for text, log_time, seq in zip(texts, log_times, seq_list):
             for channel_id, data in zip(channel_ids, text.split(b"\n")):
                 add_message(channel_id, log_time, data, log_time, seq)
+
+    def durable_steps(self) -> int | None:
+        """Steps whose messages are all in chunks handed to the operating system (they outlive
+        this process), after flushing; None where the mcap version does not tell."""
+        if self._appender is None or not self._channel_ids:
+            return None
+        self._file.flush()
+        return (self._messages - self._appender.open_messages()) // len(self._channel_ids)
 
     def finish(self, status: str, message: str, steps: int) -> None:
         """Write the ``run_status`` record and the summary, close the file."""

@@ -87,11 +87,14 @@ import json
 import math
 import os
 import platform
+import tempfile
+import time
 import weakref
 from importlib.metadata import version as _package_version
 
 import numpy as np
 
+from runner.errors import OutputError
 from runner.log.encoding import ChannelSpec, channel_schema, message_template
 from runner.log.mcap_file import FileSpec, McapFile
 from runner.log.writer_process import (START_METHODS, LogWriterError, WriterProcess,
@@ -104,6 +107,9 @@ _CHUNK_BYTES = 1024 * 1024
 """MCAP chunk size (uncompressed bytes): the mcap Writer's default, stated so tests can shrink it."""
 _POLL_STEPS = 64
 """Steps between looks at the writer process's answers while chunks wait for it."""
+_HOLD_SECONDS = 0.5
+"""Longest time a step waits in the buffer before it is written or handed to the writer
+process, so a slow run (an FMU taking a second per step) loses little to a crash."""
 _BACKGROUND_MIN_CHUNK = 500
 """Smallest ``chunk_steps`` for which the default mode hands chunks to a writer process."""
 
@@ -152,7 +158,6 @@ class McapLog:
                  chunk_steps: int = 1000, background: bool | None = None,
                  start_method: str | None = None):
         self.path = os.fspath(path)
-        self.part_path = self.path + ".part"
         row_width = int(row_width)
         if row_width < 0:
             raise ValueError(f"row_width must be >= 0, got {row_width}")
@@ -179,6 +184,7 @@ class McapLog:
         self.steps = 0
         self._new_buffers()
         self._n = 0
+        self._first_held = 0.0  # when the oldest buffered step came
         self._closed = False
         self._failed: LogWriterError | None = None
 
@@ -201,8 +207,10 @@ class McapLog:
         })
         # JSON text of ours never holds a raw newline, so one format per step can carry
         # every channel's message and be split on it.
+        self.part_path = _new_part_file(self.path)
         self._spec = FileSpec(
             part_path=self.part_path,
+            path=self.path,
             library=f"runner.log; mcap-python/{run['mcap']}",
             schemas=[(spec.topic, f"runner.block.{spec.topic[1:]}",
                       json.dumps(channel_schema(spec), separators=(",", ":")).encode())
@@ -219,16 +227,14 @@ class McapLog:
         self._out: McapFile | None = None
         self._process: WriterProcess | None = None
 
-        parent = os.path.dirname(self.part_path)
-        if parent:
-            os.makedirs(parent, exist_ok=True)
-        file = open(self.part_path, "wb")
         if background:
-            file.close()
             with sigint_deferred():
                 self._start_process()
         else:
-            self._out = McapFile(self._spec, file, fast=False)
+            try:
+                self._out = McapFile(self._spec, open(self.part_path, "wb"), fast=False)
+            except OSError as exc:
+                raise self._write_failed(exc) from None
 
     @staticmethod
     def _check_channels(channels: list[ChannelSpec], row_width: int) -> None:
@@ -282,7 +288,10 @@ class McapLog:
         self._seqs[n] = k
         self._n = n + 1
         self.steps += 1
-        if self._n == self.chunk_steps:
+        now = time.monotonic()
+        if n == 0:
+            self._first_held = now
+        if self._n == self.chunk_steps or now - self._first_held > _HOLD_SECONDS:
             with sigint_deferred():
                 self._write_buffered()
         elif (self._process is not None and not self._n % _POLL_STEPS
@@ -298,7 +307,11 @@ class McapLog:
         if n == 0:
             return
         if self._process is None:
-            self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
+            try:
+                self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
+            except OSError as exc:
+                self._give_up(self._write_failed(exc))
+                raise self._failed from None
             self._n = 0
             return
         self._n = 0
@@ -307,15 +320,15 @@ class McapLog:
         try:
             self._process.submit(times, seqs, rows)
         except LogWriterError as exc:
-            self._give_up(exc)
-            raise
+            self._give_up(self._salvaged(exc))
+            raise self._failed from None
 
-    def _poll_process(self) -> None:
+    def _poll_process(self, drain: bool = False) -> None:
         try:
-            self._process.poll()
+            (self._process.drain if drain else self._process.poll)()
         except LogWriterError as exc:
-            self._give_up(exc)
-            raise
+            self._give_up(self._salvaged(exc))
+            raise self._failed from None
 
     def _maybe_go_background(self) -> None:
         import multiprocessing
@@ -334,6 +347,46 @@ class McapLog:
     def _give_up(self, exc: LogWriterError) -> None:
         self._closed = True
         self._failed = exc
+
+    def _write_failed(self, exc: OSError) -> LogWriterError:
+        """This process could not write the file (a full disk, say): the file is removed."""
+        if self._out is not None:
+            self._out.close_file()
+            self._out = None
+        _remove(self.part_path)
+        return LogWriterError(f"cannot write the log {self.path}: {exc.strerror or exc}; the partial log was removed")
+
+    def _salvaged(self, exc: LogWriterError, message: str = "") -> LogWriterError:
+        """The writer process failed: finalize the log from its ``.part`` and the steps this
+        process still holds (:func:`~runner.log.salvage.salvage`), status ``"error"``, the
+        run's own ``message`` (if it was closing) and the writer's failure; the error to raise."""
+        from runner.log.salvage import salvage
+
+        process, self._process = self._process, None
+        self._abandon.detach()
+        held = process.held()
+        if self._n:
+            held.append(("rows", self._times[:self._n].copy(), self._seqs[:self._n].copy(), self._rows[:self._n].copy()))
+            self._n = 0
+        try:
+            steps = salvage(self._spec, process.durable or 0, held, "error",
+                            "; ".join(m for m in (message, str(exc)) if m))
+        except OSError as err:
+            _remove(self.part_path)
+            return LogWriterError(f"{exc}; the log could not be finalized ({err.strerror or err}) and was removed")
+        return LogWriterError(f"{exc}; the log was finalized with its {steps} steps")
+
+    def flush(self) -> None:
+        """Write the buffered steps now; with a writer process, wait until it has them all, so
+        that they are in the file even if this process is killed or crashes next."""
+        if self._closed:
+            if self._failed is not None:
+                raise self._failed
+            return
+        with sigint_deferred():
+            self._write_buffered()
+            if self._process is not None:
+                self._poll_process(drain=True)
 
     def close(self, status: str = "ok", message: str = "") -> None:
         """Write buffered steps and the ``run_status`` record, finalize, rename to ``path``.
@@ -359,8 +412,12 @@ class McapLog:
                     n = self._n
                     self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
                     self._out.finish(status, message, self.steps)
+                except OSError as exc:
+                    self._give_up(self._write_failed(exc))
+                    raise self._failed from None
                 finally:
-                    self._out.close_file()
+                    if self._out is not None:
+                        self._out.close_file()
             else:
                 try:
                     if self._n:
@@ -368,10 +425,9 @@ class McapLog:
                         self._process.submit(self._times[:n], self._seqs[:n], self._rows[:n])
                     self._process.finish(status, message, self.steps)
                 except LogWriterError as exc:
-                    self._give_up(exc)
-                    raise
-                finally:
-                    self._abandon()
+                    self._give_up(self._salvaged(exc, message))
+                    raise self._failed from None
+                self._abandon()
             os.replace(self.part_path, self.path)
 
     def __enter__(self) -> McapLog:
@@ -384,3 +440,29 @@ class McapLog:
             self.close("interrupted", str(exc) or "KeyboardInterrupt")
         else:
             self.close("error", f"{exc_type.__name__}: {exc}")
+
+
+def _new_part_file(path: str) -> str:
+    """Create the log's temporary file beside ``path``, a name no other run uses; its path.
+
+    Every run writes its own ``<name>.<random>.part`` and renames it over ``path`` when
+    finalized, so runs writing the same ``-o`` at once each leave a whole file (the last
+    one to finish wins). Raises :class:`OutputError` naming ``path`` if the folder cannot be
+    made or written.
+    """
+    folder = os.path.dirname(path)
+    try:
+        if folder:
+            os.makedirs(folder, exist_ok=True)
+        fd, part = tempfile.mkstemp(dir=folder or ".", prefix=os.path.basename(path) + ".", suffix=".part")
+    except OSError as exc:
+        raise OutputError(f"cannot write the log '{path}': {exc.strerror or exc}") from None
+    os.close(fd)
+    return part
+
+
+def _remove(path: str) -> None:
+    try:
+        os.unlink(path)
+    except FileNotFoundError:
+        pass

@@ -2,8 +2,9 @@
 (the simulation's side: the pipe, the chunks waiting for the process, every wait bounded by
 ``_WRITER_TIMEOUT``, :class:`LogWriterError` when the process fails, dies or stops
 answering), :func:`_writer_main` (the process: chunks in, an :class:`McapFile` out), the
-start methods it may use, and :func:`sigint_deferred` and :func:`_sigint_blocked`, which
-keep a Ctrl-C from cutting a record in half and from reaching the process as it starts.
+start methods it may use, and :func:`sigint_deferred` and :func:`_stops_blocked`, which
+keep a Ctrl-C or SIGTERM from cutting a record in half and from reaching the process as it
+starts.
 """
 
 from __future__ import annotations
@@ -18,11 +19,12 @@ from contextlib import contextmanager
 
 import numpy as np
 
+from runner.errors import STOP_SIGNALS, LogWriterError
 from runner.log.mcap_file import FileSpec, McapFile, format_rows
 
+__all__ = ["LogWriterError", "WriterProcess", "sigint_deferred"]
 
-class LogWriterError(RuntimeError):
-    """The writer process of a log failed, died or stopped answering; the log is incomplete."""
+_STOPS = tuple(getattr(signal, name) for name in STOP_SIGNALS if hasattr(signal, name))
 
 
 _WRITER_TIMEOUT = 60.0
@@ -49,48 +51,57 @@ def default_start_method() -> str:
 
 @contextmanager
 def sigint_deferred():
-    """Hold a Ctrl-C until the block is done, then deliver it.
+    """Hold a Ctrl-C or SIGTERM until the block is done, then deliver it.
 
     A KeyboardInterrupt in the middle of ``Writer.add_message`` or ``finish`` leaves a
     half-written record inside the chunk being built and the file could no longer be
     finalized; one in the middle of a send to the writer process leaves half a message
     in the pipe. Deferring it keeps every interrupt at a step boundary.
     """
-    previous = signal.getsignal(signal.SIGINT)
     # Handlers can only be set from the main thread, and one installed outside Python
     # (getsignal gives None) could not be restored.
-    if previous is None or threading.current_thread() is not threading.main_thread():
+    if threading.current_thread() is not threading.main_thread():
         yield
         return
-    frames = []
-    signal.signal(signal.SIGINT, lambda signum, frame: frames.append(frame))
+    previous = {signum: signal.getsignal(signum) for signum in _STOPS}
+    previous = {signum: handler for signum, handler in previous.items() if handler is not None}
+    caught = []
+    for signum in previous:
+        signal.signal(signum, lambda signum, frame: caught.append((signum, frame)))
     try:
         yield
     finally:
-        signal.signal(signal.SIGINT, previous)
-        if frames:
-            if callable(previous):
-                previous(signal.SIGINT, frames[0])
-            elif previous == signal.SIG_DFL:
-                signal.raise_signal(signal.SIGINT)
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        if caught:
+            signum, frame = caught[0]
+            handler = previous[signum]
+            if callable(handler):
+                handler(signum, frame)
+            elif handler == signal.SIG_DFL:
+                signal.raise_signal(signum)
 
 
 @contextmanager
-def _sigint_blocked():
-    """Block SIGINT in this thread while the writer process starts.
+def _stops_blocked():
+    """Block SIGINT and SIGTERM in this thread while the writer process starts.
 
     The new process inherits the mask (through fork and through exec), so a Ctrl-C cannot
-    reach it before it has set SIGINT to ignored; ours stays pending and is delivered
+    reach it before it has set them to ignored; ours stay pending and are delivered
     when the mask is restored.
     """
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT})
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, set(_STOPS))
     try:
         yield
     finally:
         signal.pthread_sigmask(signal.SIG_SETMASK, previous)
+
+
+ORPHANED = "the simulation's process ended without closing the log (killed or crashed)"
+"""The ``run_status`` message of a log its writer process finalized on its own."""
 
 
 def _writer_main(conn, spec: FileSpec, inherited) -> None:
@@ -98,19 +109,23 @@ def _writer_main(conn, spec: FileSpec, inherited) -> None:
 
     Messages in: ``("rows", times, seqs, rows)`` or ``("texts", times, seqs, texts)``
     (rows the simulation's process formatted itself), then one ``("finish", status, message,
-    steps)``. Out: ``("ready",)`` once the file is started, ``("ack",)`` per rows message,
-    ``("done",)`` after finishing, or ``("error", text)``. If the simulation's process
-    goes away without finishing, the file stays a ``.part``, as a killed synchronous run
-    leaves it.
+    steps)``. Out: ``("ready",)`` once the file is started, ``("ack", durable)`` per rows
+    message (``durable``: the steps whose messages are all in chunks on disk, or None where
+    the mcap version does not tell), ``("done",)`` after finishing, or ``("error", text)``.
+
+    If the simulation's process goes away without finishing (SIGKILL, a crash inside an
+    FMU's native code), the file is finalized with every step received, status
+    ``"error"`` and :data:`ORPHANED`, and renamed to the log's path.
     """
     import multiprocessing
     from multiprocessing.connection import wait
 
-    # Ctrl-C in a terminal reaches the whole process group; the simulation's process
-    # decides what it means and finishes the file through the "finish" message.
-    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    # Ctrl-C in a terminal and a SIGTERM to the group reach every process of it; the
+    # simulation's process decides what they mean and finishes the file through "finish".
+    for signum in _STOPS:
+        signal.signal(signum, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT})
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, set(_STOPS))
     if inherited is not None:
         # A forked child holds a copy of the parent's end: closed, so the parent's exit
         # shows here as end of file.
@@ -118,36 +133,46 @@ def _writer_main(conn, spec: FileSpec, inherited) -> None:
     parent = multiprocessing.parent_process()
     watched = [conn] if parent is None else [conn, parent.sentinel]
     out = None
+    steps = 0
     try:
         out = McapFile(spec, fast=True)
-        conn.send(("ready",))
+        _tell(conn, ("ready",))
         while True:
-            if conn not in wait(watched):
+            message = None
+            if conn in wait(watched):
+                try:
+                    message = conn.recv()
+                except EOFError:
+                    pass
+            if message is None:
+                done, out = out, None
+                done.finish("error", f"{ORPHANED} after step {steps - 1}", steps)
+                os.replace(spec.part_path, spec.path)
                 return
-            try:
-                message = conn.recv()
-            except EOFError:
-                return
-            if message[0] == "rows":
-                out.write_rows(*message[1:])
-                conn.send(("ack",))
-            elif message[0] == "texts":
-                out.write_texts(*message[1:])
-                conn.send(("ack",))
+            if message[0] in ("rows", "texts"):
+                (out.write_rows if message[0] == "rows" else out.write_texts)(*message[1:])
+                steps += len(message[1])
+                _tell(conn, ("ack", out.durable_steps()))
             else:
                 done, out = out, None
                 done.finish(*message[1:])
-                conn.send(("done",))
+                _tell(conn, ("done",))
                 return
     except Exception as exc:
-        try:
-            conn.send(("error", f"{type(exc).__name__}: {exc}"))
-        except OSError:
-            pass
+        _tell(conn, ("error", f"{type(exc).__name__}: {exc}"))
     finally:
         if out is not None:
             out.close_file()
         conn.close()
+
+
+def _tell(conn, answer: tuple) -> None:
+    """Answer the simulation's process; if it is gone, the loop meets the end of the pipe next
+    and finishes the file."""
+    try:
+        conn.send(answer)
+    except OSError:
+        pass
 
 
 class WriterProcess:
@@ -182,7 +207,7 @@ class WriterProcess:
         self._process = ctx.Process(target=_writer_main, args=(child_conn, spec, inherited),
                                     name=f"McapLog writer ({os.path.basename(path)})", daemon=True)
         try:
-            with _sigint_blocked():
+            with _stops_blocked():
                 self._process.start()
         except BaseException:
             self._conn.close()
@@ -196,10 +221,16 @@ class WriterProcess:
         self._done = False
         self._pending: deque = deque()
         self._pending_bytes = 0
+        # Sent and not yet durable (in chunks on disk), kept for salvage, with the index of
+        # their first step; ``durable`` is None where the writer cannot tell (nothing kept).
+        self._sent: deque = deque()
+        self._sent_steps = 0
+        self.durable: int | None = 0
 
     def submit(self, times: np.ndarray, seqs: np.ndarray, rows: np.ndarray) -> None:
-        """Queue a chunk (the arrays are taken, not copied) and send what the process can take."""
-        self._receive(0.0)
+        """Queue a chunk (the arrays are taken, not copied) and send what the process can take.
+
+        Queued first, so a writer found dead leaves the chunk among the :meth:`held` ones."""
         if self._busy or self._pending:
             texts = format_rows(self._spec, rows)
             item = ("texts", times, seqs, texts), times.nbytes + seqs.nbytes + sum(map(len, texts))
@@ -217,9 +248,13 @@ class WriterProcess:
         next full buffer, so the process does not sit idle."""
         self._advance(lambda: True)
 
+    def drain(self) -> None:
+        """Wait until the process has taken every chunk."""
+        self._advance(lambda: not self._pending and not self._busy)
+
     def finish(self, status: str, message: str, steps: int) -> None:
         """Send every chunk and the finish message, wait until the file is closed, join."""
-        self._advance(lambda: not self._pending and not self._busy)
+        self.drain()
         self._send(("finish", status, message, steps))
         self._busy = True
         self._advance(lambda: self._done)
@@ -229,9 +264,15 @@ class WriterProcess:
         self._conn.close()
 
     def abandon(self) -> None:
-        """Stop the process without finishing the file (it stays a ``.part``) and reap it."""
+        """Hand the process the chunks still waiting, close the pipe, so that it finalizes the
+        file with them, and reap it."""
+        if not self._conn.closed:
+            try:
+                self.drain()
+            except LogWriterError:
+                pass
         self._conn.close()
-        self._process.join(1.0)
+        self._process.join(_WRITER_TIMEOUT)
         if self._process.exitcode is None:
             self._process.kill()
             self._process.join()
@@ -245,6 +286,9 @@ class WriterProcess:
                 self._pending_bytes -= size
                 self._send(message)
                 self._busy = True
+                if self.durable is not None:
+                    self._sent.append((self._sent_steps, message))
+                self._sent_steps += len(message[1])
             if done():
                 return
             remaining = deadline - time.monotonic()
@@ -270,6 +314,7 @@ class WriterProcess:
                 self._ready = True
             elif kind == "ack":
                 self._busy = False
+                self._forget(rest[0])
             elif kind == "done":
                 self._busy, self._done = False, True
             else:
@@ -278,6 +323,26 @@ class WriterProcess:
             raise self._fail("died")
         return True
 
+    def _forget(self, durable: int | None) -> None:
+        """Drop the kept chunks whose every step is now durable."""
+        self.durable = durable
+        if durable is None:
+            self._sent.clear()
+            return
+        while self._sent and self._sent[0][0] + len(self._sent[0][1][1]) <= durable:
+            self._sent.popleft()
+
+    def held(self) -> list[tuple]:
+        """``(kind, times, seqs, data)`` of every step after the durable ones, in order: the
+        chunks the process took but may not have written, then those waiting for it."""
+        if self.durable is None:
+            return []
+        items = []
+        for first, (kind, times, seqs, data) in self._sent:
+            skip = max(self.durable - first, 0)
+            items.append((kind, times[skip:], seqs[skip:], data[skip:]))
+        return items + [message for message, _ in self._pending]
+
     def _send(self, item: tuple) -> None:
         try:
             self._conn.send(item)
@@ -285,12 +350,14 @@ class WriterProcess:
             raise self._fail("died") from None
 
     def _fail(self, what: str) -> LogWriterError:
-        """Stop and reap the process; the error to raise, naming it, its exit code and the file."""
-        self._conn.close()
-        self._process.join(1.0)
+        """Stop and reap the process; the error to raise, naming it and its exit code.
+
+        Killed before the pipe is closed: a process that sees the pipe close finalizes the
+        file on its own, which would race the salvage of the simulation's process.
+        """
         if self._process.exitcode is None:
             self._process.kill()
-            self._process.join()
+        self._process.join()
+        self._conn.close()
         return LogWriterError(
-            f"MCAP log writer process {self.pid} for {self._path} {what} (exit code "
-            f"{self._process.exitcode}); the log is incomplete, left as {self._part_path}")
+            f"MCAP log writer process {self.pid} for {self._path} {what} (exit code {self._process.exitcode})")

@@ -25,6 +25,7 @@ from mcap.reader import make_reader
 from runner.log.reader import describe, read_log
 from runner.log.writer import ChannelSpec, McapLog
 from tests.mcap_independent import McapFormatError, read_mcap
+from tests.waiting import part_files
 
 TS = 0.01
 ROW_WIDTH = 10  # column 9 is not logged, and /ctrl lists its columns out of order
@@ -392,7 +393,7 @@ os._exit(9)
                             cwd=Path(__file__).resolve().parents[2], timeout=60)
     assert result.returncode == 9, result.stderr
     assert not path.exists()
-    assert Path(str(path) + ".part").exists()
+    assert len(part_files(path)) == 1  # a synchronous run has no writer to finalize it
 
 
 # --- determinism, describe, API errors -----------------------------------------------------
@@ -415,7 +416,7 @@ def test_close_twice_changes_nothing(log_path):
     first = log_path.read_bytes()
     log.close("error", "again")
     assert log_path.read_bytes() == first
-    assert not Path(str(log_path) + ".part").exists()
+    assert not part_files(log_path)
     with pytest.raises(ValueError, match=re.escape(f"append to closed log {log_path}")):
         log.append(1, TS, make_rows(1)[0])
 

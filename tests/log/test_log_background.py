@@ -31,7 +31,7 @@ import runner.log.writer_process
 from runner.log.reader import read_log
 from runner.log.writer import ChannelSpec, LogWriterError, McapLog
 from tests.mcap_independent import read_mcap
-from tests.waiting import step_marker, wait_for_file, wait_for_messages, wait_until
+from tests.waiting import part_files, step_marker, wait_for_file, wait_for_messages, wait_until
 from tests.log.test_log import CHANNELS, DIAGRAM, METADATA, ROW_WIDTH, TS, make_rows
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -234,7 +234,7 @@ def test_keyboard_interrupt_in_with_block_finishes_through_the_writer(tmp_path, 
     assert log.metadata["run_status"] == {
         "status": "interrupted", "message": "KeyboardInterrupt", "steps": "2101"}
     np.testing.assert_array_equal(log["plant.state"], rows[:2101, 2:5])
-    assert not Path(str(path) + ".part").exists()
+    assert not part_files(path)
 
 
 SCRIPT = textwrap.dedent("""
@@ -275,7 +275,7 @@ def test_ctrl_c_to_the_process_group_gives_a_finalized_log(tmp_path, start_metho
     try:
         writer = int(proc.stdout.readline())
         if when == "writing":
-            wait_for_messages(Path(f"{path}.part"), 2 * 1000, proc)
+            wait_for_messages(path, 2 * 1000, proc)
         os.killpg(proc.pid, signal.SIGINT)
         _, stderr = proc.communicate(timeout=60)
     finally:
@@ -365,9 +365,9 @@ def test_killed_writer_is_a_clear_error_not_a_hang(tmp_path, start_method, notic
     os.kill(pid, signal.SIGKILL)
     assert wait_until(lambda: process_gone(pid))
     expected = re.escape(f"MCAP log writer process {pid} for {path} died (exit code -9); "
-                         f"the log is incomplete, left as {path}.part")
+                         f"the log was finalized with its ") + r"(\d+) steps"
     t0 = time.monotonic()
-    with pytest.raises(LogWriterError, match=expected):
+    with pytest.raises(LogWriterError, match=expected) as failed:
         if noticed_by == "append":
             for k in range(300, 1000):
                 log.append(k, k * TS, rows[k])
@@ -377,7 +377,16 @@ def test_killed_writer_is_a_clear_error_not_a_hang(tmp_path, start_method, notic
     with pytest.raises(LogWriterError, match=expected):
         log.append(1000, 10.0, rows[0])
     log.close("error", "after the writer died")  # nothing left to do: returns
-    assert not path.exists() and Path(f"{path}.part").exists()
+    # finalized by this process: every step appended, those the writer had put on disk and
+    # those it had not, once each, in order
+    n = int(re.search(expected, str(failed.value)).group(1))
+    assert n >= 300 if noticed_by == "append" else n == 300
+    salvaged = read_log(path)
+    assert salvaged.status == "error" and "died (exit code -9)" in salvaged.metadata["run_status"]["message"]
+    assert salvaged.metadata["run_status"]["steps"] == str(n)
+    np.testing.assert_allclose(salvaged.t, np.arange(n) * TS, rtol=0, atol=1e-9)
+    assert read_mcap(path.read_bytes()).statistics["message_count"] == n * len(CHANNELS)
+    assert not part_files(path)
     assert_reaped(pid)
 
 
@@ -391,13 +400,16 @@ def test_error_in_the_writer_is_reported_with_its_text(tmp_path, monkeypatch):
     log = open_log(path, background=True, start_method="fork")
     pid = log.writer_pid
     rows = make_rows(250)
+    # the salvage in this process meets the same full disk: nothing is left on it
     with pytest.raises(LogWriterError, match=re.escape(
             f"MCAP log writer process {pid} for {path} failed: OSError: [Errno 28] No space "
-            f"left on device (exit code 0); the log is incomplete, left as {path}.part")):
+            f"left on device (exit code ") + r"(0|-9)" + re.escape(
+            "); the log could not be finalized (No space left on device) and was removed")):
         with log:
             for k, row in enumerate(rows):
                 log.append(k, k * TS, row)
     assert_reaped(pid)
+    assert list(tmp_path.iterdir()) == []
 
 
 @needs_linux
@@ -434,7 +446,7 @@ def test_closed_log_leaves_no_process(tmp_path):
 
 
 @needs_linux
-def test_log_dropped_without_close_reaps_its_writer_and_stays_part(tmp_path):
+def test_log_dropped_without_close_is_finalized_by_its_writer(tmp_path):
     path = tmp_path / "dropped.mcap"
     log = open_log(path, background=True)
     for k, row in enumerate(make_rows(450)):
@@ -443,12 +455,25 @@ def test_log_dropped_without_close_reaps_its_writer_and_stays_part(tmp_path):
     del log
     gc.collect()
     assert_reaped(pid)
-    assert not path.exists() and Path(f"{path}.part").exists()
+    assert_orphaned_log(path, at_least=400)  # the 4 full chunks sent; the 50 buffered went with the log
+
+
+def assert_orphaned_log(path: Path, at_least: int) -> None:
+    """``path`` is a whole log its writer finalized alone, with ``at_least`` steps, in order."""
+    log = read_log(path)
+    assert log.status == "error"
+    message = log.metadata["run_status"]["message"]
+    assert message.startswith(runner.log.writer_process.ORPHANED), message
+    n = len(log.t)
+    assert n >= at_least and message.endswith(f"after step {n - 1}")
+    assert log.metadata["run_status"]["steps"] == str(n)
+    np.testing.assert_allclose(log.t, np.arange(n) * TS, rtol=0, atol=1e-9)
+    assert not part_files(path)
 
 
 @needs_linux
 @pytest.mark.parametrize("start_method", METHODS)
-def test_killed_simulation_leaves_part_file_and_the_writer_exits(tmp_path, start_method):
+def test_killed_simulation_is_finalized_by_the_writer(tmp_path, start_method):
     path = tmp_path / "runs" / "killed.mcap"
     code = textwrap.dedent(f"""
         import os, sys, numpy as np
@@ -459,6 +484,9 @@ def test_killed_simulation_leaves_part_file_and_the_writer_exits(tmp_path, start
                           background=True, start_method={start_method!r})
             for k in range(1000):
                 log.append(k, k * 0.01, np.array([float(k)]))
+            log.flush()
+            for k in range(1000, 1050):  # buffered here: lost with this process
+                log.append(k, k * 0.01, np.array([float(k)]))
             print(log.writer_pid, flush=True)
             os._exit(9)
         """)
@@ -468,5 +496,4 @@ def test_killed_simulation_leaves_part_file_and_the_writer_exits(tmp_path, start
                             cwd=ROOT, timeout=60)
     assert result.returncode == 9, result.stderr
     assert wait_until(lambda: process_gone(int(result.stdout)))
-    assert not path.exists()
-    assert Path(str(path) + ".part").exists()
+    assert_orphaned_log(path, at_least=1000)  # every step flushed to it
