@@ -89,9 +89,11 @@ def parse_override(text: str) -> tuple[str, Any]:
     name = name.strip()
     if not sep or not name:
         raise DiagramError([Problem("--set", "", f"expected NAME=VALUE, got {text!r}")])
+    if _too_deep(value) is not None:
+        raise DiagramError([Problem("--set", "", f"{name}: the value is nested deeper than {MAX_JSON_DEPTH} levels")])
     try:
         return name, json.loads(value)
-    except json.JSONDecodeError:
+    except (ValueError, RecursionError):  # not JSON, or JSON past what Python reads: an expression then
         return name, value.strip()
 
 
@@ -146,22 +148,30 @@ def _unique_keys(pairs: list[tuple[str, Any]]) -> dict[str, Any]:
 _BRACKETS = re.compile(r'"(?:[^"\\]|\\.)*"|[\[\]{}]')
 
 
-def parse_json(file: str, text: str) -> Any:
-    """The JSON document in ``text``; DiagramError for a syntax error, nesting deeper than
-    :data:`MAX_JSON_DEPTH` (checked before parsing: Python's parser recurses) or a key
-    given twice in one object (which JSON parsers silently collapse to the last)."""
+def _too_deep(text: str) -> int | None:
+    """The offset in ``text`` where its arrays and objects nest deeper than :data:`MAX_JSON_DEPTH`, if they do."""
     depth = 0
     for match in _BRACKETS.finditer(text):
         bracket = match.group()
         if bracket in "[{":
             depth += 1
             if depth > MAX_JSON_DEPTH:
-                line = text.count("\n", 0, match.start()) + 1
-                col = match.start() - text.rfind("\n", 0, match.start())
-                raise DiagramError([Problem(file, "", f"invalid JSON at line {line}:{col}: nested deeper than "
-                                                      f"{MAX_JSON_DEPTH} levels")])
+                return match.start()
         elif bracket in "]}":
             depth -= 1
+    return None
+
+
+def parse_json(file: str, text: str) -> Any:
+    """The JSON document in ``text``; DiagramError for a syntax error, nesting deeper than
+    :data:`MAX_JSON_DEPTH` (checked before parsing: Python's parser recurses) or a key
+    given twice in one object (which JSON parsers silently collapse to the last)."""
+    offset = _too_deep(text)
+    if offset is not None:
+        line = text.count("\n", 0, offset) + 1
+        col = offset - text.rfind("\n", 0, offset)
+        raise DiagramError([Problem(file, "", f"invalid JSON at line {line}:{col}: nested deeper than "
+                                              f"{MAX_JSON_DEPTH} levels")])
     try:
         return json.loads(text, object_pairs_hook=_unique_keys)
     except json.JSONDecodeError as exc:
@@ -196,8 +206,10 @@ class _Loader:
         self.input_paths: dict[Port, str] = {}
 
     def problem(self, json_path: str, message: str) -> None:
-        # One line per problem, even when a message quotes a multi-line repr.
-        self.problems.append(Problem(self.file, json_path, " ".join(message.split())))
+        # One line per problem, even when a message quotes a multi-line repr or a path
+        # holds a key with a newline.
+        path = "".join(c if c.isprintable() else repr(c)[1:-1] for c in json_path)
+        self.problems.append(Problem(self.file, path, " ".join(message.split())))
 
     def fail_if_problems(self) -> None:
         if self.problems:
