@@ -215,3 +215,76 @@ def test_batched_arrays_are_elementwise():
     u = np.arange(6.0).reshape(3, 2) - 2.5
     got = evaluate("clip(u, -1, 1) + (u if u > 0 else 0)", {**MATH_NAMESPACE, "u": u})
     np.testing.assert_allclose(got, np.clip(u, -1, 1) + np.maximum(u, 0))
+
+
+def over(what: str, count: int) -> str:
+    return f"cannot evaluate '{what}' (col 1): an array of {count} elements is over the limit of 100000 per value"
+
+
+def matrix_over(what: str, shape: tuple) -> str:
+    return (f"cannot evaluate '{what}' (col 1): a matrix or polynomial of shape {shape} is over the limit of "
+            "200 rows, columns or coefficients")
+
+
+DEEP = "expression is nested too deeply (the limit is 200 levels)"
+
+#: Each bound of blocks.limits, refused before the work it bounds.
+OVER_LIMITS = [
+    ("ones(100001)", over("ones(100001)", 100001)),
+    ("zeros((400, 400))", over("zeros((400, 400))", 160000)),
+    ("eye(317)", over("eye(317)", 100489)),
+    ("eye(2, 50001)", over("eye(2, 50001)", 100002)),
+    ("diag(ones(317))", over("diag(ones(317))", 100489)),
+    ("linspace(0, 1, 100001)", over("linspace(0, 1, 100001)", 100001)),
+    ("hstack([ones(60000), ones(60000)])", over("hstack([ones(60000), ones(60000)])", 120000)),
+    ("array([ones(60000), ones(60000)])", over("array([ones(60000), ones(60000)])", 120000)),
+    ("ones((400, 1)) + ones((1, 400))", over("ones((400, 1)) + ones((1, 400))", 160000)),
+    ("ones((400, 1)) < ones((1, 400))", over("ones((400, 1)) < ones((1, 400))", 160000)),
+    ("hypot(ones((400, 1)), ones((1, 400)))", over("hypot(ones((400, 1)), ones((1, 400)))", 160000)),
+    ("ones((400, 1)) @ ones((1, 400))", over("ones((400, 1)) @ ones((1, 400))", 160000)),
+    ("[V]*40000", over("[V]*40000", 120000)),
+    ("2**1024", "cannot evaluate '2**1024' (col 1): the integer power has more than 1024 bits (the limit)"),
+    # 3**700 passes the estimate from 3's bits (700) and is caught on its result (1110 bits).
+    ("3**700", "cannot evaluate '3**700' (col 1): an integer of 1110 bits is over the limit of 1024 bits"),
+    ("1 + " + "9" * 400, "integer literal of 1329 bits is over the limit of 1024 bits (col 5)"),
+    ("inv(eye(201))", matrix_over("inv(eye(201))", (201, 201))),
+    ("det(ones((2, 201)))", matrix_over("det(ones((2, 201)))", (2, 201))),
+    ("eig(eye(201))", matrix_over("eig(eye(201))", (201, 201))),
+    ("x" * 10001, "expression of 10001 characters is over the limit of 10000"),
+    ("1" + "+1" * 200, DEEP + " (col 1)"),
+    ("-" * 200 + "x", DEEP + " (col 201)"),
+    ("-" * 3000 + "1", DEEP),
+    ("(" * 201 + "1" + ")" * 201, "syntax error: too many nested parentheses (col 201)"),
+    ("exp(1000)", "cannot evaluate 'exp(1000)' (col 1): FloatingPointError: overflow encountered in exp"),
+    ("1 / zeros(2)", "cannot evaluate '1 / zeros(2)' (col 1): FloatingPointError: divide by zero encountered in divide"),
+    ("log(-x)", "cannot evaluate 'log(-x)' (col 1): FloatingPointError: invalid value encountered in log"),
+]
+
+
+@pytest.mark.parametrize("text, message", OVER_LIMITS)
+def test_over_a_limit_is_refused(text, message):
+    with pytest.raises(ExpressionError, match=exact(message)):
+        evaluate(text, NS)
+
+
+#: The largest values each bound admits.
+AT_LIMITS = [
+    ("sum(ones(100000))", 100000.0),
+    ("sum(ones((1000, 1)) * ones((1, 100)))", 100000.0),
+    ("2**1023 == 2**1023", True),
+    ("det(eye(200))", 1.0),
+    ("-" * 199 + "1", -1),
+    ("exp(-1000)", 0.0),  # underflow to zero is no error
+]
+
+
+@pytest.mark.parametrize("text, value", AT_LIMITS)
+def test_at_a_limit_is_accepted(text, value):
+    assert evaluate(text, NS) == value
+
+
+def test_compiled_expression_keeps_numpy_semantics_at_run_time():
+    # The Function block evaluates per step; an overflow there is the run's non-finite signal, not a refusal.
+    f = compile_expression("exp(x)", ["exp", "x"])
+    with np.errstate(all="ignore"):
+        assert f({**MATH_NAMESPACE, "x": 1000.0}) == math.inf

@@ -1,8 +1,10 @@
 """Diagram parameters: control-design helpers, dependency order, cycles, error messages."""
 
+import math
 import re
 import subprocess
 import sys
+import warnings
 
 import control
 import numpy as np
@@ -204,3 +206,50 @@ def test_importing_the_namespace_does_not_import_control():
             "print('control' in sys.modules)")
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert out.stdout.strip() == "False"
+
+
+@pytest.mark.parametrize("params, name, message", [
+    ({"a": "ctrb(eye(100), ones((100, 20)))"}, "a",
+     "parameter 'a': cannot evaluate 'ctrb(eye(100), ones((100, 20)))' (col 1): an array of 200000 elements is over "
+     "the limit of 100000 per value"),
+    ({"a": "obsv(eye(100), ones((20, 100)))"}, "a",
+     "parameter 'a': cannot evaluate 'obsv(eye(100), ones((20, 100)))' (col 1): an array of 200000 elements is over "
+     "the limit of 100000 per value"),
+    ({"a": "roots(ones(202))"}, "a",
+     "parameter 'a': cannot evaluate 'roots(ones(202))' (col 1): a matrix or polynomial of shape (202,) is over the "
+     "limit of 200 rows, columns or coefficients"),
+    ({"a": "lqr(eye(201), eye(201), eye(201), eye(201))"}, "a",
+     "parameter 'a': cannot evaluate 'lqr(eye(201), eye(201), eye(201), eye(201))' (col 1): a matrix or polynomial "
+     "of shape (201, 201) is over the limit of 200 rows, columns or coefficients"),
+    # A product of transfer functions grows the degree: each product is bounded.
+    ({"G": "lpf(1)**201"}, "G",
+     "parameter 'G': cannot evaluate 'lpf(1)**201' (col 1): a matrix or polynomial of shape (201,) is over the limit "
+     "of 200 rows, columns or coefficients"),
+    ({"a": 2**1025}, "a", "parameter 'a': an integer of 1026 bits is over the limit of 1024 bits"),
+    ({"a": [[0.0] * 1000] * 101}, "a", "parameter 'a': a value of more than 100000 elements is over the limit per value"),
+    ({f"p{i}": i for i in range(1001)}, "", "1001 parameters are over the limit of 1000 per diagram"),
+])
+def test_parameter_limits(params, name, message):
+    with pytest.raises(ParameterError, match=exact(message)) as info:
+        resolve_parameters(params)
+    assert info.value.name == name
+
+
+def test_parameter_limits_admit_their_bounds():
+    chain = {"p0": 1.0, **{f"p{i}": f"p{i - 1} + 1" for i in range(1, 1000)}}
+    assert resolve_parameters(chain)["p999"] == 1000.0
+    G = resolve_parameters({"G": "lpf(1)**199"})["G"]  # 200 coefficients: (s + 1)**199
+    np.testing.assert_allclose(G.den, [float(math.comb(199, k)) for k in range(200)], rtol=1e-12)
+
+
+def test_design_helpers_print_no_warning_and_keep_their_answers():
+    # python-control divides by zero on the way to an infinite gain margin: inside a helper that
+    # is neither an error nor a printed warning, and the answer is python-control's.
+    L = control.tf([1], [1, 1, 0])
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        expected = control.margin(L)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        got = resolve_parameters({"m": "margin(tf([1], [1, 1, 0]))"})["m"]
+    np.testing.assert_allclose(got, expected)
