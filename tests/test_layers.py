@@ -25,6 +25,7 @@ LAYERS = (
     "runner.engine",      # Diagram -> Plan -> step: plan, loops, compiled step, numba
     "runner.log",         # step -> MCAP: writer, writer process, reader
     "runner.simulation",  # a run: the engine's steps into the log
+    "runner.live",        # a run served live to Foxglove (a tap of the simulation)
     "runner.analysis",    # runs -> numbers: metrics, sweeps
     "runner.viz",         # logs -> pictures: plot, animate
     "runner.fmu",         # FMU tools: build the plants' FMUs, describe an FMU

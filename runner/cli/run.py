@@ -28,6 +28,11 @@ def add_run_command(subparsers, common: argparse.ArgumentParser) -> None:
     run.add_argument("--compile", dest="engine", action="store_const", const="compile",
                      help="the compiled step: on numba where it is installed and every block compiles, "
                           "else as generated Python (whatever the run's length)")
+    run.add_argument("--live", action="store_true",
+                     help="serve the run to the Foxglove app over WebSocket while it runs (needs the 'live' extra); "
+                          "starts at the first subscription, writes a Foxglove layout beside the log")
+    run.add_argument("--live-port", type=int, default=8765, help="WebSocket port of --live (default 8765)")
+    run.add_argument("--realtime", type=float, metavar="X", help="with --live: pace the run at X times real time")
     run.set_defaults(handler=cmd_run)
 
 
@@ -42,6 +47,8 @@ def cmd_run(args) -> int:
         if out.is_dir():
             raise InputError(f"output '{out}' is a directory")
     taps = [] if args.quiet else [_ResponseTap(r, diagram) for r in diagram.responses]
+    live = _start_live(args, diagram, out)
+    taps = taps + ([live] if live else [])
     bar = None if args.quiet else ProgressBar(diagram.n_steps, diagram.Ts)
     start = time.perf_counter()
     try:
@@ -51,6 +58,8 @@ def cmd_run(args) -> int:
     finally:
         if bar is not None:
             bar.close()
+        if live is not None:
+            live.close()
     elapsed = time.perf_counter() - start
     if result.error is not None:
         if out is not None:
@@ -72,6 +81,28 @@ def cmd_run(args) -> int:
         if out is not None:
             print(f"log: {out}")
     return EXIT_OK
+
+
+def _start_live(args, diagram, out):
+    """The Foxglove server of ``--live`` (with its layout written beside the log), or None."""
+    if args.realtime is not None and (not args.live or not args.realtime > 0):
+        raise InputError("--realtime X paces a --live run: add --live, with X > 0")
+    if not args.live:
+        return None
+    try:
+        from runner.live import LiveServer
+    except ImportError as exc:
+        raise InputError(f"--live needs foxglove-sdk ({exc}): pip install 'fmu-runner[live]'") from None
+    from runner.viz.foxglove_layout import write_layout
+
+    layout = write_layout(diagram, (out or Path("runs") / diagram.name).with_suffix(".layout.json"))
+    try:
+        live = LiveServer(diagram, port=args.live_port, realtime=args.realtime)
+    except RuntimeError as exc:  # the SDK's error when the port is taken
+        raise InputError(f"--live: cannot serve on port {args.live_port}: {exc}") from None
+    print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket); the run starts at the first "
+          f"subscription; layout: {layout}", file=sys.stderr, flush=True)
+    return live
 
 
 def _engine_text(result) -> str:
