@@ -76,6 +76,10 @@ def check_value(value: Any) -> Any:
     """``value`` unchanged when it is within the bounds (its size, or its bits for a Python int)."""
     if isinstance(value, np.ndarray):
         check_elements(value.size)
+        if value.dtype == object:
+            # An array of transfer functions (``where(M, G, 0)``) costs a Python call per
+            # element in every later operation, and no block takes one.
+            raise LimitExceeded("an array of objects is not a number array")
     elif type(value) is int:
         check_int(value)
     return value

@@ -226,6 +226,10 @@ def test_importing_the_namespace_does_not_import_control():
      "parameter 'G': cannot evaluate 'lpf(1)**201' (col 1): a matrix or polynomial of shape (201,) is over the limit "
      "of 200 rows, columns or coefficients"),
     ({"a": 2**1025}, "a", "parameter 'a': an integer of 1026 bits is over the limit of 1024 bits"),
+    # A matrix of transfer functions would cost a Python call per element in every later operation.
+    ({"a": "where(eye(2) > 0, lead(1, 10), 0)"}, "a",
+     "parameter 'a': cannot evaluate 'where(eye(2) > 0, lead(1, 10), 0)' (col 1): an array of objects is not a "
+     "number array"),
     ({"a": [[0.0] * 1000] * 101}, "a", "parameter 'a': a value of more than 100000 elements is over the limit per value"),
     ({f"p{i}": i for i in range(1001)}, "", "1001 parameters are over the limit of 1000 per diagram"),
 ])
