@@ -253,8 +253,6 @@ class _Loader:
         )
 
     def check_schema(self) -> None:
-        from jsonschema import Draft202012Validator
-
         # The check depends on the text only; a sweep loads one text once per sample.
         if self.text in _SCHEMA_VALID:
             return
