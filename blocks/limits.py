@@ -28,6 +28,9 @@ MAX_EXPRESSION_DEPTH = 200
 MAX_INT_BITS = 1024
 #: Elements of one array value.
 MAX_ELEMENTS = 100_000
+#: Entries of a matrix combined with a transfer function (python-control builds a MIMO
+#: system of that many transfer functions, in time that grows with the cube of the count).
+MAX_TF_ENTRIES = 100
 #: Bytes of a table file (a ``Table`` block's CSV).
 MAX_TABLE_BYTES = 16 * 2**20
 #: Rows and columns of a matrix, and coefficients of a polynomial, given to
@@ -210,6 +213,12 @@ def linear_algebra(fn):
         return fn(*args, **kwargs)
 
     return run
+
+
+def check_tf_entries(x: Any) -> None:
+    n = np.size(x) if isinstance(x, (np.ndarray, list, tuple)) else 1
+    if n > MAX_TF_ENTRIES:
+        raise LimitExceeded(f"a transfer function matrix of {n} entries is over the limit of {MAX_TF_ENTRIES}")
 
 
 def check_matrix(x: Any) -> None:

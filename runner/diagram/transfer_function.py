@@ -27,7 +27,7 @@ import sys
 import numpy as np
 from numpy import polyadd, polymul
 
-from blocks.limits import check_matrix
+from blocks.limits import check_matrix, check_tf_entries
 
 __all__ = ["TransferFunction", "control_module", "is_real_scalar"]
 
@@ -132,6 +132,7 @@ class TransferFunction:
     def _delegate(self, op, a, b):
         # Mixed with a python-control system, an array or a complex number:
         # python-control decides, as it would without this class.
+        check_tf_entries(b if a is self else a)
         a = a.to_control() if a is self else a
         b = b.to_control() if b is self else b
         return TransferFunction.from_control(op(a, b))

@@ -226,6 +226,9 @@ def test_importing_the_namespace_does_not_import_control():
      "parameter 'G': cannot evaluate 'lpf(1)**201' (col 1): a matrix or polynomial of shape (201,) is over the limit "
      "of 200 rows, columns or coefficients"),
     ({"a": 2**1025}, "a", "parameter 'a': an integer of 1026 bits is over the limit of 1024 bits"),
+    ({"a": "ones((11, 10)) + lead(1, 10)"}, "a",
+     "parameter 'a': cannot evaluate 'ones((11, 10)) + lead(1, 10)' (col 1): a transfer function matrix of 110 "
+     "entries is over the limit of 100"),
     # A matrix of transfer functions would cost a Python call per element in every later operation.
     ({"a": "where(eye(2) > 0, lead(1, 10), 0)"}, "a",
      "parameter 'a': cannot evaluate 'where(eye(2) > 0, lead(1, 10), 0)' (col 1): an array of objects is not a "
