@@ -38,6 +38,11 @@ class SimulationError(Exception):
         self.step = step
 
 
+class LogFailed(SimulationError):
+    """A run stopped because its log could not be written (its writer died, the disk is
+    full); the message says what became of the file."""
+
+
 class InputError(Exception):
     """A bad command-line input (missing file, bad option value): exit code 2."""
 
@@ -73,14 +78,3 @@ class Terminated(Interrupted):
 
     reason = "terminated (SIGTERM)"
     exit_code = 143
-
-
-STOP_SIGNALS = ("SIGINT", "SIGTERM")
-"""The signals a run turns into a finalized log, by name (SIGTERM may be missing on a platform)."""
-
-
-def raise_interrupted(signum, frame) -> None:
-    """SIGINT/SIGTERM handler: raise :class:`Interrupted` or :class:`Terminated` where the main thread is."""
-    import signal
-
-    raise Terminated() if signum == getattr(signal, "SIGTERM", None) else Interrupted()

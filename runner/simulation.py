@@ -20,7 +20,7 @@ from runner.engine.loops import compiled_loop, step_loop
 from runner.engine.plan import Plan, compile_plan
 from runner.engine.select import choose_step
 from blocks.base import RunTerminated
-from runner.errors import SimulationError
+from runner.errors import LogFailed, LogWriterError, SimulationError
 
 
 @dataclass
@@ -165,16 +165,22 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
             if log is not None:
                 log.close(status=status, message=str(exc))
                 log = None
-        except KeyboardInterrupt:
+        except LogWriterError as exc:  # the log is finalized as far as it could be, or removed
+            status, error = "error", LogFailed(str(exc))
+            log = None
+        except KeyboardInterrupt as exc:
             if log is not None:
-                log.close(status="interrupted", message="interrupted (Ctrl-C)")
+                log.close(status="interrupted", message=getattr(exc, "reason", "interrupted (Ctrl-C)"))
             raise
         except BaseException as exc:
             if log is not None:
                 log.close(status="error", message=f"{type(exc).__name__}: {exc}")
             raise
         if log is not None:
-            log.close(status=status, message=str(error) if error else "")
+            try:
+                log.close(status=status, message=str(error) if error else "")
+            except LogWriterError as exc:
+                status, error = "error", LogFailed(str(exc))
     finally:
         plan.finalize()
     signals = recording.signals(plan, batch) if recording else {}

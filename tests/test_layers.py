@@ -21,6 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 LAYERS = (
     "blocks",             # the block library: never imports runner
     "runner.errors",      # problems and error types every layer raises
+    "runner.signals",     # Ctrl-C and SIGTERM: the handler, held at step boundaries
     "runner.diagram",     # JSON -> Diagram: load, schema, parameters, registry, schedule
     "runner.engine",      # Diagram -> Plan -> step: plan, loops, compiled step, numba
     "runner.log",         # step -> MCAP: writer, writer process, reader

@@ -1,7 +1,7 @@
 """The `runner` command line: the parser of every command, and the one place that turns errors into exit codes.
 
 Exit codes (:mod:`runner.cli.exits`): 0 success, 1 simulation failure, 2 invalid input
-(diagram, file, option), 130 interrupted. Errors are one line each, without a
+(diagram, file, option), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). Errors are one line each, without a
 traceback unless ``--debug``.
 """
 
@@ -24,7 +24,8 @@ from runner.cli.run import add_run_command
 from runner.cli.ssp import add_ssp_commands
 from runner.cli.sweep import add_sweep_command
 from runner.cli.validate import add_validate_command
-from runner.errors import STOP_SIGNALS, DiagramError, InputError, Interrupted, SimulationError, raise_interrupted
+from runner.errors import DiagramError, InputError, Interrupted, LogWriterError, SimulationError
+from runner.signals import STOPS, raise_interrupted
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -34,7 +35,7 @@ def main(argv: list[str] | None = None) -> int:
         parser.print_help(sys.stderr)
         return EXIT_INPUT
     in_main_thread = threading.current_thread() is threading.main_thread()
-    stops = [getattr(signal, name) for name in STOP_SIGNALS if hasattr(signal, name)] if in_main_thread else []
+    stops = STOPS if in_main_thread else ()
     previous = {signum: signal.signal(signum, raise_interrupted) for signum in stops}
     try:
         return args.handler(args)
@@ -47,7 +48,7 @@ def main(argv: list[str] | None = None) -> int:
     except InputError as exc:
         print_error(str(exc))
         return EXIT_INPUT
-    except SimulationError as exc:
+    except (SimulationError, LogWriterError) as exc:
         print_error(str(exc))
         if args.debug:
             raise

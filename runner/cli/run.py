@@ -10,7 +10,7 @@ from pathlib import Path
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
 from runner.cli.exits import EXIT_OK
-from runner.errors import InputError
+from runner.errors import InputError, LogFailed, OutputError
 
 
 def add_run_command(subparsers, common: argparse.ArgumentParser) -> None:
@@ -43,9 +43,7 @@ def cmd_run(args) -> int:
     diagram = load_diagram(args)
     out = None
     if not args.no_log:
-        out = Path(args.output) if args.output else Path("runs") / f"{diagram.name}.mcap"
-        if out.is_dir():
-            raise InputError(f"output '{out}' is a directory")
+        out = check_output_path(args.output if args.output is not None else Path("runs") / f"{diagram.name}.mcap")
     taps = [] if args.quiet else [_ResponseTap(r, diagram) for r in diagram.responses]
     live = _start_live(args, diagram, out)
     taps = taps + ([live] if live else [])
@@ -55,6 +53,10 @@ def cmd_run(args) -> int:
         result = simulate(diagram, log_path=out, taps=taps, progress=bar, progress_every=max(diagram.n_steps // 200, 1),
                           metadata={"overrides": ";".join(args.set),
                                                 "block_overrides": ";".join(args.set_block)}, engine=args.engine)
+    except KeyboardInterrupt:
+        if out is not None and out.exists():
+            print(f"log: {out} (finalized up to the stop)", file=sys.stderr)
+        raise
     finally:
         if bar is not None:
             bar.close()
@@ -62,7 +64,7 @@ def cmd_run(args) -> int:
             live.close()
     elapsed = time.perf_counter() - start
     if result.error is not None:
-        if out is not None:
+        if out is not None and not isinstance(result.error, LogFailed):
             print(f"log: {out} ({result.steps} steps, finalized up to the failure)", file=sys.stderr)
         raise result.error
     if not args.quiet:
@@ -103,6 +105,28 @@ def _start_live(args, diagram, out):
     print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket); the run starts at the first "
           f"subscription; layout: {layout}", file=sys.stderr, flush=True)
     return live
+
+
+def check_output_path(path) -> Path:
+    """``path`` as the output file of a command, or :class:`OutputError` (exit code 2) naming it.
+
+    A file is written to a temporary name beside it and renamed over it, so the target must
+    be a regular file or not exist: a device node, a FIFO or a socket given as ``-o`` would
+    otherwise be replaced by a file (``-o /dev/null`` as root).
+    """
+    if str(path) == "":
+        raise OutputError("output path is empty")
+    path = Path(path)
+    if path.is_dir():
+        raise OutputError(f"output '{path}' is a directory")
+    if path.exists() and not path.is_file():
+        raise OutputError(f"output '{path}' is not a regular file (a device, FIFO or socket); give a file path")
+    for folder in path.parents:
+        if folder.exists():
+            if not folder.is_dir():
+                raise OutputError(f"output '{path}': '{folder}' is not a folder")
+            break
+    return path
 
 
 def _engine_text(result) -> str:

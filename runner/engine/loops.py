@@ -21,6 +21,7 @@ from runner.diagram.load import Port
 from runner.engine.compile import CHUNK_STEPS, BlockFailed, NonFinite
 from runner.engine.plan import Plan
 from runner.errors import SimulationError
+from runner.signals import stops_deferred
 
 Sink = Callable[[int, float, np.ndarray], None]
 
@@ -122,15 +123,18 @@ def compiled_loop(plan: Plan, step, sink: Sink | None = None, progress: Callable
     bulk = getattr(sink, "rows", None)
 
     def feed(k0: int) -> None:
-        if rows:
-            R = np.asarray(rows, dtype=float).reshape(len(rows), -1)
-            if bulk is not None:
-                bulk(k0, R)
-            else:
-                for i in range(len(R)):
-                    sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
-            rows.clear()
-        plan.S[0] = step.state[:plan.S.shape[1]]
+        # Whole or not at all: a Ctrl-C inside would drop the chunk's later steps, taken
+        # but never logged.
+        with stops_deferred():
+            if rows:
+                R = np.asarray(rows, dtype=float).reshape(len(rows), -1)
+                if bulk is not None:
+                    bulk(k0, R)
+                else:
+                    for i in range(len(R)):
+                        sink(k0 + i, (k0 + i) * Ts, R[i:i + 1])
+                rows.clear()
+            plan.S[0] = step.state[:plan.S.shape[1]]
 
     k = 0
     while k < n:

@@ -97,8 +97,9 @@ import numpy as np
 from runner.errors import OutputError
 from runner.log.encoding import ChannelSpec, channel_schema, message_template
 from runner.log.mcap_file import FileSpec, McapFile
+from runner.signals import stops_deferred
 from runner.log.writer_process import (START_METHODS, LogWriterError, WriterProcess,
-                                        default_start_method, sigint_deferred)
+                                        default_start_method)
 
 __all__ = ["ChannelSpec", "LogWriterError", "McapLog"]
 
@@ -228,7 +229,7 @@ class McapLog:
         self._process: WriterProcess | None = None
 
         if background:
-            with sigint_deferred():
+            with stops_deferred():
                 self._start_process()
         else:
             try:
@@ -292,11 +293,11 @@ class McapLog:
         if n == 0:
             self._first_held = now
         if self._n == self.chunk_steps or now - self._first_held > _HOLD_SECONDS:
-            with sigint_deferred():
+            with stops_deferred():
                 self._write_buffered()
         elif (self._process is not None and not self._n % _POLL_STEPS
               and self._process.answered_while_chunks_wait()):
-            with sigint_deferred():
+            with stops_deferred():
                 self._poll_process()
 
     def _write_buffered(self) -> None:
@@ -383,7 +384,7 @@ class McapLog:
             if self._failed is not None:
                 raise self._failed
             return
-        with sigint_deferred():
+        with stops_deferred():
             self._write_buffered()
             if self._process is not None:
                 self._poll_process(drain=True)
@@ -406,7 +407,7 @@ class McapLog:
         if self._closed:
             return
         self._closed = True
-        with sigint_deferred():
+        with stops_deferred():
             if self._process is None:
                 try:
                     n = self._n

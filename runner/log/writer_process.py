@@ -2,9 +2,8 @@
 (the simulation's side: the pipe, the chunks waiting for the process, every wait bounded by
 ``_WRITER_TIMEOUT``, :class:`LogWriterError` when the process fails, dies or stops
 answering), :func:`_writer_main` (the process: chunks in, an :class:`McapFile` out), the
-start methods it may use, and :func:`sigint_deferred` and :func:`_stops_blocked`, which
-keep a Ctrl-C or SIGTERM from cutting a record in half and from reaching the process as it
-starts.
+start methods it may use, and :func:`_stops_blocked`, which keeps a Ctrl-C or SIGTERM from
+reaching the process as it starts.
 """
 
 from __future__ import annotations
@@ -12,19 +11,17 @@ from __future__ import annotations
 import os
 import signal
 import sys
-import threading
 import time
 from collections import deque
 from contextlib import contextmanager
 
 import numpy as np
 
-from runner.errors import STOP_SIGNALS, LogWriterError
+from runner.errors import LogWriterError
+from runner.signals import STOPS
 from runner.log.mcap_file import FileSpec, McapFile, format_rows
 
-__all__ = ["LogWriterError", "WriterProcess", "sigint_deferred"]
-
-_STOPS = tuple(getattr(signal, name) for name in STOP_SIGNALS if hasattr(signal, name))
+__all__ = ["LogWriterError", "WriterProcess"]
 
 
 _WRITER_TIMEOUT = 60.0
@@ -50,39 +47,6 @@ def default_start_method() -> str:
 
 
 @contextmanager
-def sigint_deferred():
-    """Hold a Ctrl-C or SIGTERM until the block is done, then deliver it.
-
-    A KeyboardInterrupt in the middle of ``Writer.add_message`` or ``finish`` leaves a
-    half-written record inside the chunk being built and the file could no longer be
-    finalized; one in the middle of a send to the writer process leaves half a message
-    in the pipe. Deferring it keeps every interrupt at a step boundary.
-    """
-    # Handlers can only be set from the main thread, and one installed outside Python
-    # (getsignal gives None) could not be restored.
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    previous = {signum: signal.getsignal(signum) for signum in _STOPS}
-    previous = {signum: handler for signum, handler in previous.items() if handler is not None}
-    caught = []
-    for signum in previous:
-        signal.signal(signum, lambda signum, frame: caught.append((signum, frame)))
-    try:
-        yield
-    finally:
-        for signum, handler in previous.items():
-            signal.signal(signum, handler)
-        if caught:
-            signum, frame = caught[0]
-            handler = previous[signum]
-            if callable(handler):
-                handler(signum, frame)
-            elif handler == signal.SIG_DFL:
-                signal.raise_signal(signum)
-
-
-@contextmanager
 def _stops_blocked():
     """Block SIGINT and SIGTERM in this thread while the writer process starts.
 
@@ -93,7 +57,7 @@ def _stops_blocked():
     if not hasattr(signal, "pthread_sigmask"):
         yield
         return
-    previous = signal.pthread_sigmask(signal.SIG_BLOCK, set(_STOPS))
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, set(STOPS))
     try:
         yield
     finally:
@@ -122,10 +86,10 @@ def _writer_main(conn, spec: FileSpec, inherited) -> None:
 
     # Ctrl-C in a terminal and a SIGTERM to the group reach every process of it; the
     # simulation's process decides what they mean and finishes the file through "finish".
-    for signum in _STOPS:
+    for signum in STOPS:
         signal.signal(signum, signal.SIG_IGN)
     if hasattr(signal, "pthread_sigmask"):
-        signal.pthread_sigmask(signal.SIG_UNBLOCK, set(_STOPS))
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, set(STOPS))
     if inherited is not None:
         # A forked child holds a copy of the parent's end: closed, so the parent's exit
         # shows here as end of file.
@@ -142,7 +106,7 @@ def _writer_main(conn, spec: FileSpec, inherited) -> None:
             if conn in wait(watched):
                 try:
                     message = conn.recv()
-                except EOFError:
+                except (EOFError, OSError):  # the other end closed, or reset as its process died
                     pass
             if message is None:
                 done, out = out, None
@@ -284,11 +248,12 @@ class WriterProcess:
             if self._ready and not self._busy and self._pending:
                 message, size = self._pending.popleft()
                 self._pending_bytes -= size
-                self._send(message)
-                self._busy = True
+                # kept before the send: a send that finds the process dead loses nothing
                 if self.durable is not None:
                     self._sent.append((self._sent_steps, message))
                 self._sent_steps += len(message[1])
+                self._send(message)
+                self._busy = True
             if done():
                 return
             remaining = deadline - time.monotonic()
