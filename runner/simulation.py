@@ -37,6 +37,10 @@ class RunResult:
     fallback: list[str] = field(default_factory=list)
 
 
+_LOG_CHUNK_STEPS = 1000
+"""Steps a run's log buffers before they go to the writer process."""
+
+
 class Tap(Protocol):
     """Something that watches ports over a run: ``feed(t, values)`` per chunk of steps.
 
@@ -212,8 +216,11 @@ def _open_log(plan: Plan, path, metadata: dict[str, str] | None):
             for r in diagram.responses]),
         **(metadata or {}),
     }
+    # A run longer than a buffer gets its writer process from the start, so a crash of this
+    # process (a segfault in an FMU, SIGKILL) at any step leaves a log the writer finalizes.
+    background = True if diagram.n_steps + 1 > _LOG_CHUNK_STEPS else None
     return McapLog(path, channels=channels, row_width=plan.S.shape[1], diagram_text=diagram.text,
-                   diagram_name=diagram.name, metadata=meta)
+                   diagram_name=diagram.name, metadata=meta, chunk_steps=_LOG_CHUNK_STEPS, background=background)
 
 
 def jsonable(value):

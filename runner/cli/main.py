@@ -11,6 +11,7 @@ import argparse
 import signal
 import sys
 import threading
+import warnings
 
 from runner.cli.blocks import add_blocks_command
 from runner.cli.draw import add_draw_command
@@ -38,7 +39,9 @@ def main(argv: list[str] | None = None) -> int:
     stops = STOPS if in_main_thread else ()
     previous = {signum: signal.signal(signum, raise_interrupted) for signum in stops}
     try:
-        return args.handler(args)
+        with warnings.catch_warnings():
+            warnings.showwarning = _print_warning
+            return args.handler(args)
     except DiagramError as exc:
         for problem in exc.problems:
             print_error(str(problem))
@@ -71,6 +74,11 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         for signum, handler in previous.items():
             signal.signal(signum, handler)
+
+
+def _print_warning(message, category, filename, lineno, file=None, line=None) -> None:
+    """A warning as one line, ``warning: <text>``, not Python's file, line and source."""
+    print(f"warning: {' '.join(str(message).split())}", file=sys.stderr)
 
 
 def build_parser() -> argparse.ArgumentParser:

@@ -206,3 +206,47 @@ def test_memory_does_not_grow_with_t_final(tmp_path, log):
     assert peak_kb < 400_000, f"{peak_kb} kB resident at step 1000"
     if log:
         assert_whole_log(out, "interrupted", 1000)
+
+
+CRASHER = '''
+import ctypes
+
+from blocks.base import FunctionBlock, Param
+
+
+class Crash(FunctionBlock):
+    """Test block: dereferences a null pointer at ``t_crash``, as a broken FMU's native code does."""
+
+    parameters = {"t_crash": Param(1.0, "s", "time of the crash")}
+
+    def setup(self):
+        self.declare_input("in")
+
+    def output(self, t, u):
+        if t >= self.p["t_crash"]:
+            ctypes.string_at(0)
+        return ()
+'''
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("t_crash", [0.05, 30.0])
+def test_a_segfault_in_the_run_leaves_a_log_its_writer_finalized(tmp_path, t_crash):
+    """Native code crashing the simulation's process, early (the first buffer not yet full)
+    or later: the log holds every step handed to the writer, finalized."""
+    (tmp_path / "crasher.py").write_text(CRASHER)
+    diagram = small_loop(tmp_path, t_final=100.0, extra_blocks={"crash": {"type": "crasher:Crash",
+                                                                          "params": {"t_crash": t_crash}}},
+                         extra_conn=[["r.out", "crash.in"]])
+    out = tmp_path / "crash.mcap"
+    res = subprocess.run([sys.executable, "-m", "runner.cli", "run", str(diagram),
+                          "--allow-user-blocks", "-o", str(out), "--quiet"], cwd=ROOT, capture_output=True,
+                         text=True, timeout=120)
+    assert res.returncode == -signal.SIGSEGV, res.stderr
+    assert wait_until(out.exists)
+    log = runner.read_log(out)
+    assert log.status == "error"
+    assert log.metadata["run_status"]["message"] == f"{ORPHANED} after step {len(log.t) - 1}"
+    np.testing.assert_allclose(log.t, np.arange(len(log.t)) * 0.01, rtol=0, atol=1e-9)
+    assert len(log.t) <= round(t_crash / 0.01)
+    assert not part_files(out)

@@ -6,6 +6,8 @@ runs as a subprocess, so what is checked is what a user sees on stderr.
 """
 
 import json
+import subprocess
+import sys
 import os
 
 import pytest
@@ -265,3 +267,19 @@ def test_run_time_overflow_is_one_line_without_numpy_warnings(tmp_path):
         assert (result.returncode, result.stderr) == (1, "error: non-finite value in 'C.out' (Function) at t = 0 s "
                                                          "(step 0)\n"), engine
 
+
+
+def test_a_warning_is_one_line(tmp_path):
+    """A library's warning (here scipy-style badly conditioned coefficients) prints as one
+    ``warning:`` line, not Python's file, line and source."""
+    path = tmp_path / "w.json"
+    path.write_text(json.dumps({
+        "name": "w", "Ts": 0.01, "t_final": 0.1,
+        "blocks": {"r": {"type": "Step"},
+                   "g": {"type": "TransferFunction", "params": {"num": [1e-20, 1.0], "den": [1.0, 1.0]}}},
+        "connections": [["r.out", "g.in"]]}))
+    res = subprocess.run([sys.executable, "-m", "runner.cli", "run", str(path), "--no-log", "--quiet"],
+                         capture_output=True, text=True, timeout=120)
+    assert res.returncode == 0
+    assert res.stderr.splitlines() == [
+        "warning: Badly conditioned filter coefficients (numerator): the results may be meaningless"]
