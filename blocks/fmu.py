@@ -219,6 +219,13 @@ class FMU(ModelExchange, DiscreteBlock):
             self._check_step_size(md)
         self._declare_feedthrough(md)
 
+    def native_code(self) -> str:
+        """One line naming the shared library this block will load and its SHA-256."""
+        from blocks.fmu_archive import binary_sha256
+
+        entry, sha = binary_sha256(self._path, self._md, self._model_identifier)
+        return f"block '{self.name}' loads native code {entry} from {self._path} (sha256 {sha})"
+
     def _choose_interface(self, md) -> bool:
         """True for model exchange."""
         choice = self.p["interface"]

@@ -226,6 +226,19 @@ def binary_platforms(where: str | os.PathLike) -> list[str]:
     return sorted(found)
 
 
+def binary_sha256(path: str | os.PathLike, model_description, model_identifier: str) -> tuple[str, str]:
+    """The archive entry of the shared library this machine loads from the FMU at ``path``
+    and the SHA-256 of its bytes (what a user checks before running someone else's FMU)."""
+    import fmpy
+
+    entry = f"binaries/{this_platform(model_description)}/{model_identifier}{fmpy.sharedLibraryExtension}"
+    digest = hashlib.sha256()
+    with zipfile.ZipFile(path) as zf, zf.open(entry) as f:
+        for block in iter(lambda: f.read(1 << 20), b""):
+            digest.update(block)
+    return entry, digest.hexdigest()
+
+
 def has_sources(where: str | os.PathLike) -> bool:
     return any(n.startswith("sources/") and n.endswith((".c", ".cpp")) for n in _entries(where))
 

@@ -10,6 +10,7 @@ from pathlib import Path
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
 from runner.cli.exits import EXIT_OK
+from runner.cli.validate import native_code
 from runner.errors import InputError, LogFailed, OutputError
 
 
@@ -44,6 +45,9 @@ def cmd_run(args) -> int:
     out = None
     if not args.no_log:
         out = check_output_path(args.output if args.output is not None else Path("runs") / f"{diagram.name}.mcap")
+    if not args.quiet:
+        for line in native_code(diagram):
+            print(line)
     taps = [] if args.quiet else [_ResponseTap(r, diagram) for r in diagram.responses]
     live = _start_live(args, diagram, out)
     taps = taps + ([live] if live else [])

@@ -9,8 +9,10 @@ in the writer process (:mod:`runner.log.writer_process`).
 
 from __future__ import annotations
 
+import os
 import struct
 import sys
+import tempfile
 from array import array
 from dataclasses import dataclass
 from importlib.metadata import version as _package_version
@@ -20,8 +22,13 @@ from mcap.opcode import Opcode
 from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 
-from runner.log.encoding import (DIAGRAM_ATTACHMENT, MESSAGE_ENCODING, SCHEMA_ENCODING, START_NS,
-                                  json_number)
+from runner.log.encoding import (
+    DIAGRAM_ATTACHMENT,
+    MESSAGE_ENCODING,
+    SCHEMA_ENCODING,
+    START_NS,
+    json_number,
+)
 
 
 @dataclass(frozen=True, eq=False)
@@ -170,6 +177,14 @@ class _MessageAppender:
                                       else min(lo, builder.message_start_time))
         builder.message_end_time = max(hi, builder.message_end_time)
         builder.num_messages += count
+
+
+def part_file_beside(path: str) -> str:
+    """A new, empty ``<path>.<random>.part`` in ``path``'s folder, a name no other writer uses."""
+    fd, part = tempfile.mkstemp(dir=os.path.dirname(path) or ".", prefix=os.path.basename(path) + ".",
+                                suffix=".part")
+    os.close(fd)
+    return part
 
 
 def format_rows(spec: FileSpec, rows: np.ndarray) -> list[bytes]:

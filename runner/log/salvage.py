@@ -12,15 +12,14 @@ the log's path, so the log ends at the last step the run took.
 from __future__ import annotations
 
 import os
-import tempfile
 from dataclasses import replace
 
 import numpy as np
-from mcap.stream_reader import StreamReader
 from mcap.records import Message
+from mcap.stream_reader import StreamReader
 
 from runner.log.encoding import START_NS
-from runner.log.mcap_file import FileSpec, McapFile
+from runner.log.mcap_file import FileSpec, McapFile, part_file_beside
 
 _BATCH = 1000
 """Steps read back from the ``.part`` between writes to the new file."""
@@ -36,9 +35,7 @@ def salvage(spec: FileSpec, durable: int, held, status: str, message: str) -> in
     new file cannot be written; the ``.part`` is then left as it was and the new file
     removed.
     """
-    folder = os.path.dirname(spec.part_path) or "."
-    fd, new_part = tempfile.mkstemp(dir=folder, prefix=os.path.basename(spec.path) + ".", suffix=".part")
-    os.close(fd)
+    new_part = part_file_beside(spec.path)
     try:
         out = McapFile(replace(spec, part_path=new_part), fast=True)
         try:

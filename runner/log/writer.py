@@ -38,10 +38,12 @@ Nothing in a file depends on the wall clock, so identical inputs give identical 
 
 Robustness and speed
 --------------------
-The file is written to ``<path>.part`` and renamed to ``<path>`` only once finalized, so a
-killed process never leaves a truncated file under the final name. A run that stops on
-an error or Ctrl-C still closes into a complete MCAP (summary and indexes) holding every
-step appended before the stop.
+The file is written to a temporary ``<path>.<random>.part`` of its own and renamed to
+``<path>`` only once finalized, so a killed process never leaves a truncated file under the
+final name and logs written to one path at once each end whole (the last rename wins). A
+run that stops on an error, Ctrl-C or SIGTERM still closes into a complete MCAP (summary
+and indexes) holding every step appended before the stop. A step waits in the buffer at
+most ``_HOLD_SECONDS`` before it goes to the writer process.
 
 Rows are buffered in a preallocated ``(chunk_steps, row_width)`` array and formatted a
 chunk at a time: one ``%``-format per step yields every channel's message of that step.
@@ -53,13 +55,17 @@ messages of 19 values: about 10 us of ``repr`` and 6 us of records per step, aga
 3-9 us for its compiled step), so by default a run that fills its first buffer hands
 every full buffer to a writer process (``McapLog(background=...)``):
 :meth:`McapLog.append` then only copies the row, and the writer formats and writes on
-the other core. The writer ignores SIGINT (a terminal's Ctrl-C reaches the whole process
-group, and the writer is started with SIGINT blocked until it ignores it); the
-simulation's process turns the Ctrl-C into ``close("interrupted")``, and the writer
-finishes the file. A writer that dies or does not answer for ``_WRITER_TIMEOUT`` seconds
-(:mod:`runner.log.writer_process`) makes :meth:`McapLog.append` or :meth:`McapLog.close`
-raise :class:`LogWriterError` (naming the process, its exit code and the ``.part`` left
-behind); every wait for its answers is bounded and the process is always reaped.
+the other core. The writer ignores SIGINT and SIGTERM (a terminal's Ctrl-C and a
+group-wide SIGTERM reach every process of the group, and the writer is started with them
+blocked until it ignores them); the simulation's process turns them into
+``close("interrupted")``, and the writer finishes the file. If the simulation's process
+dies without closing the log (SIGKILL, a crash in native code), the writer finalizes the
+file itself with every step it was handed. A writer that dies or does not answer for
+``_WRITER_TIMEOUT`` seconds (:mod:`runner.log.writer_process`) makes :meth:`McapLog.append`
+or :meth:`McapLog.close` raise :class:`LogWriterError`, after the log is finalized from the
+``.part``'s complete chunks and the steps this process still holds
+(:mod:`runner.log.salvage`); a file that cannot be written (a full disk) is removed. Every
+wait for the writer's answers is bounded and the process is always reaped.
 
 The writer process writes message records through
 :class:`~runner.log.mcap_file._MessageAppender` (one ``struct.pack`` per record into the
@@ -87,7 +93,6 @@ import json
 import math
 import os
 import platform
-import tempfile
 import time
 import weakref
 from importlib.metadata import version as _package_version
@@ -96,10 +101,14 @@ import numpy as np
 
 from runner.errors import OutputError
 from runner.log.encoding import ChannelSpec, channel_schema, message_template
-from runner.log.mcap_file import FileSpec, McapFile
+from runner.log.mcap_file import FileSpec, McapFile, part_file_beside
+from runner.log.writer_process import (
+    START_METHODS,
+    LogWriterError,
+    WriterProcess,
+    default_start_method,
+)
 from runner.signals import stops_deferred
-from runner.log.writer_process import (START_METHODS, LogWriterError, WriterProcess,
-                                        default_start_method)
 
 __all__ = ["ChannelSpec", "LogWriterError", "McapLog"]
 
@@ -121,7 +130,7 @@ class McapLog:
     Parameters
     ----------
     path : str or os.PathLike
-        Final file name; the file is written as ``<path>.part`` and renamed on close.
+        Final file name; the file is written as ``<path>.<random>.part`` and renamed on close.
         Missing parent directories are created.
     channels : list of ChannelSpec
         One per logged block; topics must be distinct.
@@ -151,7 +160,8 @@ class McapLog:
     Used as a context manager, leaving the block closes the log with status ``"ok"``,
     ``"interrupted"`` (KeyboardInterrupt) or ``"error"`` and the exception text.
     A failing writer process raises :class:`LogWriterError` from :meth:`append` or
-    :meth:`close`; the log is then given up (its ``.part`` stays).
+    :meth:`close`, the log finalized as far as it could be (or removed, if the disk is
+    full); the log is then closed.
     """
 
     def __init__(self, path: str | os.PathLike, *, channels: list[ChannelSpec], row_width: int,
@@ -267,7 +277,7 @@ class McapLog:
 
     def _start_process(self) -> None:
         self._process = WriterProcess(self._spec, self.path, self._start_method)
-        # Reaps the process of a log dropped without close(); its file stays a .part.
+        # Reaps the process of a log dropped without close(); the process finalizes its file.
         self._abandon = weakref.finalize(self, self._process.abandon)
 
     def append(self, k: int, t: float, row: np.ndarray) -> None:
@@ -451,15 +461,13 @@ def _new_part_file(path: str) -> str:
     one to finish wins). Raises :class:`OutputError` naming ``path`` if the folder cannot be
     made or written.
     """
-    folder = os.path.dirname(path)
     try:
+        folder = os.path.dirname(path)
         if folder:
             os.makedirs(folder, exist_ok=True)
-        fd, part = tempfile.mkstemp(dir=folder or ".", prefix=os.path.basename(path) + ".", suffix=".part")
+        return part_file_beside(path)
     except OSError as exc:
         raise OutputError(f"cannot write the log '{path}': {exc.strerror or exc}") from None
-    os.close(fd)
-    return part
 
 
 def _remove(path: str) -> None:

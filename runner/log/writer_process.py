@@ -18,8 +18,8 @@ from contextlib import contextmanager
 import numpy as np
 
 from runner.errors import LogWriterError
-from runner.signals import STOPS
 from runner.log.mcap_file import FileSpec, McapFile, format_rows
+from runner.signals import STOPS
 
 __all__ = ["LogWriterError", "WriterProcess"]
 

@@ -121,8 +121,14 @@ def test_validate_and_run_on_mutated_archives(tmp_path_factory):
     work = tmp_path_factory.mktemp("fuzz-run")
     (work / "d.json").write_text(json.dumps({
         "name": "fuzz", "Ts": 0.01, "t_final": 0.05,
-        "blocks": {"u": {"type": "Step"}, "fmu": {"type": "FMU", "params": {"path": "m.fmu"}}},
-        "connections": [["u.out", "fmu.u"]]}))
+        "blocks": {"u": {"type": "Step"}, "z": {"type": "Constant", "params": {"value": 0.0}},
+                   "fmu": {"type": "FMU", "params": {"path": "m.fmu"}}},
+        "connections": [["u.out", "fmu.u"], ["z.out", "fmu.k"], ["z.out", "fmu.stop"]]}))
+    env = {**os.environ, "FMU_RUNNER_CACHE": str(work / "cache")}
+    (work / "m.fmu").write_bytes(base)
+    unmutated = subprocess.run([sys.executable, "-m", "runner.cli", "run", "--no-log", str(work / "d.json")],
+                               capture_output=True, text=True, cwd=ROOT, timeout=120, env=env)
+    assert unmutated.returncode == 0, unmutated.stderr  # mutations start from a diagram that runs
 
     @fuzz(12)
     @given(mutated_archives(base))
@@ -130,8 +136,7 @@ def test_validate_and_run_on_mutated_archives(tmp_path_factory):
         (work / "m.fmu").write_bytes(archive)
         for command in (["validate"], ["run", "--no-log", "--quiet"]):
             res = subprocess.run([sys.executable, "-m", "runner.cli", *command, str(work / "d.json")],
-                                 capture_output=True, text=True, cwd=ROOT, timeout=120,
-                                 env={**os.environ, "FMU_RUNNER_CACHE": str(work / "cache")})
+                                 capture_output=True, text=True, cwd=ROOT, timeout=120, env=env)
             assert_clean_end(res.returncode, res.stderr)
 
     check()
