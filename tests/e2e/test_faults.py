@@ -4,6 +4,7 @@ indexes) or not there; nothing is left behind but it."""
 
 from __future__ import annotations
 
+import contextlib
 import os
 import re
 import resource
@@ -175,6 +176,39 @@ def test_output_that_is_not_a_file_is_refused_and_left_alone(tmp_path):
         assert (res.returncode, res.stderr.strip()) == (2, message), target
     assert fifo.is_fifo() and a_file.read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "fifo", "loop.json"]
+
+
+@contextlib.contextmanager
+def tmpfs(folder: Path, options: str):
+    """A tmpfs mounted at ``folder`` (a real small or read-only file system); skips where
+    this user cannot mount."""
+    folder.mkdir()
+    mounted = subprocess.run(["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)], capture_output=True)
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here (needs root)")
+    try:
+        yield folder
+    finally:
+        subprocess.run(["umount", str(folder)], check=True)
+
+
+def test_a_full_file_system_is_a_clear_error_and_leaves_nothing(tmp_path):
+    diagram = small_loop(tmp_path, t_final=300.0)
+    with tmpfs(tmp_path / "small", "size=256k") as small:
+        res = cli("run", diagram, "-o", small / "full.mcap", "--quiet")
+        left = list(small.iterdir())
+    assert res.returncode == 1, res.stderr
+    (line,) = res.stderr.strip().splitlines()
+    assert "No space left on device" in line and "removed" in line, line
+    assert left == []
+
+
+def test_output_on_a_read_only_file_system_is_refused(tmp_path):
+    diagram = small_loop(tmp_path)
+    with tmpfs(tmp_path / "ro", "ro,size=64k") as ro:
+        res = cli("run", diagram, "-o", ro / "x.mcap")
+    assert res.returncode == 2
+    assert res.stderr.strip() == f"error: cannot write the log '{ro / 'x.mcap'}': Read-only file system"
 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into a read-only folder")
