@@ -495,7 +495,8 @@ def test_batch_rows_equal_separate_runs(cls, extra, method):
         single = prepare(cls("o", params, TS), {}, 1)
         alone = simulate(single, lambda k, t: [u[k, row:row + 1], y[k, row:row + 1]], n_steps)
         for a, b in zip(together, alone):
-            np.testing.assert_allclose(a[:, row], b[:, 0], rtol=1e-13, atol=1e-15)
+            # equal to rounding: a batch and a single row take different BLAS kernels
+            np.testing.assert_allclose(a[:, row], b[:, 0], rtol=1e-12, atol=1e-14)
 
 
 # -- ports, feedthrough, order -----------------------------------------------------------------
