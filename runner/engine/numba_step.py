@@ -109,7 +109,7 @@ class NumbaStep:
                 table[k - k0] = source_row(blk, k * Ts)
             tables.append(table)
         extra = (Q,) if len(self.strided) else ()
-        self.function(k0, k1, kR, self.ST, self.P, self.BAD, R, *extra, *tables)
+        self.function(k0, k1, kR, self.plan.n_steps, self.ST, self.P, self.BAD, R, *extra, *tables)
 
     def run(self, k0: int, k1: int, rows: list | None) -> None:
         """The python backend's contract (batch 1): append signal rows, raise NonFinite."""
@@ -179,7 +179,9 @@ def _source(plan: Plan, gen: Generator, every: np.ndarray, strided: np.ndarray, 
     if len(strided):
         record.append(f"if k % {stride} == 0:")
         record += [f"    Q[k // {stride}, r, {c}] = {gen.signals[col]}" for c, col in enumerate(strided)]
-    args = "k0, k1, kR, ST, P, BAD, R" + (", Q" if len(strided) else "") + "".join(", " + t for t in tables)
+    # the last step comes in as kN, not as a literal: the source, and so numba's cached
+    # machine code, is then the same for every t_final
+    args = "k0, k1, kR, kN, ST, P, BAD, R" + (", Q" if len(strided) else "") + "".join(", " + t for t in tables)
     body = [
         f"def _run({args}):",
         f"    Ts = {literal(d.Ts)}",
@@ -196,7 +198,7 @@ def _source(plan: Plan, gen: Generator, every: np.ndarray, strided: np.ndarray, 
         "            if _c != 0.0:",
         "                BAD[r] = k",
         "                break",
-        f"            if k == {d.n_steps}:",
+        "            if k == kN:",
         "                break",
         *("            " + line for line in upd_code),
         *(f"        ST[r, {j}] = {name}" for j, name in enumerate(persistent)),

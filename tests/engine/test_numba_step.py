@@ -163,3 +163,15 @@ def test_an_unwritable_cache_still_runs(tmp_path):
                            "--no-log", "--t-final", "2"], capture_output=True, text=True, env=env, timeout=300)
     assert proc.returncode == 0, proc.stderr
     assert "numba engine" in proc.stdout
+
+
+def test_one_compiled_step_serves_every_t_final():
+    """The run's length is an argument of the machine code, not part of its source: a new
+    --t-final loads the cached step instead of compiling another (seconds per run)."""
+    short, long = (compile_numba(compile_plan(load(FLAGSHIP, t_final=t), 1)) for t in (1.0, 1e6))
+    assert short.function is long.function
+    rows_short, rows_long = [], []
+    short.run(0, 101, rows_short)  # all of the short run: it stops at its own last step
+    long.run(0, 101, rows_long)
+    np.testing.assert_array_equal(np.asarray(rows_short), np.asarray(rows_long))
+    assert short.plan.n_steps == 100 and long.plan.n_steps == 100_000_000
