@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import json
 from dataclasses import dataclass, field
+from time import perf_counter
 from typing import Callable, Protocol
 
 import numpy as np
@@ -35,6 +36,10 @@ class RunResult:
     engine: str = "interpreted"
     #: Blocks that ran their numpy methods inside a compiled step.
     fallback: list[str] = field(default_factory=list)
+    #: Seconds in the step loop itself (the blocks' code), without logging, taps and loading.
+    loop_seconds: float = 0.0
+    #: Seconds numba took to load (or compile) the step's machine code; 0 for other engines.
+    load_seconds: float = 0.0
 
 
 _LOG_CHUNK_STEPS = 1000
@@ -127,9 +132,12 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
                 feed_taps(taken - held, buffer[:held])
                 held = 0
 
+        sink_seconds = 0.0  # in the sink: the log and the taps, not the step
+
         class Sink:
             def __call__(self, k: int, t: float, S: np.ndarray) -> None:
-                nonlocal taken, held
+                nonlocal taken, held, sink_seconds
+                entered = perf_counter()
                 taken = k + 1
                 if taps:
                     buffer[held] = S[:, tap_cols]
@@ -138,27 +146,36 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
                         flush()
                 if log is not None:
                     log.append(k, t, S[0])
+                sink_seconds += perf_counter() - entered
 
             def rows(self, k0: int, R: np.ndarray) -> None:
-                nonlocal taken
+                nonlocal taken, sink_seconds
+                entered = perf_counter()
                 taken = k0 + len(R)
                 if taps:
                     feed_taps(k0, (R if log is None else R[:, tap_cols])[:, None, :])
                 if log is not None:
                     for i in range(len(R)):
                         log.append(k0 + i, (k0 + i) * diagram.Ts, R[i])
+                sink_seconds += perf_counter() - entered
 
         sink = Sink()
 
         status, error = "ok", None
+        load_seconds = loop_seconds = 0.0
         try:
             active = sink if (taps or log is not None) else None
+            started = perf_counter()
             try:
+                if hasattr(step, "load"):
+                    step.load()
+                    load_seconds = perf_counter() - started
                 if step is None:
                     step_loop(plan, active, progress, progress_every)
                 else:
                     compiled_loop(plan, step, active, progress)
             finally:
+                loop_seconds = perf_counter() - started - load_seconds - sink_seconds
                 flush()
             if active is None:
                 taken = n
@@ -190,7 +207,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
     signals = recording.signals(plan, batch) if recording else {}
     t = np.arange(taken) * diagram.Ts
     return RunResult(t, signals, taken, status, error, "interpreted" if step is None else step.engine,
-                     [] if step is None else step.fallback)
+                     [] if step is None else step.fallback, loop_seconds, load_seconds)
 
 
 def _open_log(plan: Plan, path, metadata: dict[str, str] | None):

@@ -72,9 +72,11 @@ def cmd_run(args) -> int:
             print(f"log: {out} ({result.steps} steps, finalized up to the failure)", file=sys.stderr)
         raise result.error
     if not args.quiet:
-        us = elapsed / max(result.steps, 1) * 1e6
+        us = result.loop_seconds / max(result.steps, 1) * 1e6
+        load = f"; machine code loaded in {result.load_seconds:.2f} s" if result.engine == "numba" else ""
         print(f"{diagram.name}: {result.steps} steps of {diagram.Ts:g} s to t = {result.t[-1]:g} s "
-              f"in {elapsed:.2f} s ({us:.1f} us/step, {_engine_text(result)})")
+              f"in {elapsed:.2f} s (the step loop {result.loop_seconds:.2f} s, {us:.1f} us/step{load}; "
+              f"{_engine_text(result)})")
         if diagram.responses:
             metrics = [tap.tracker.result() for tap in taps]
             print(format_table(metrics))

@@ -111,6 +111,11 @@ class NumbaStep:
         extra = (Q,) if len(self.strided) else ()
         self.function(k0, k1, kR, self.plan.n_steps, self.ST, self.P, self.BAD, R, *extra, *tables)
 
+    def load(self) -> None:
+        """Make numba load (or compile) the machine code now: an empty chunk, no step taken."""
+        self.run_batch(0, 0, np.empty((self.ST.shape[0], len(self.every), 0)), 0,
+                       np.empty((0, self.ST.shape[0], len(self.strided))) if len(self.strided) else None)
+
     def run(self, k0: int, k1: int, rows: list | None) -> None:
         """The python backend's contract (batch 1): append signal rows, raise NonFinite."""
         R = np.empty((1, len(self.every), k1 - k0))

@@ -5,6 +5,7 @@ from __future__ import annotations
 import io
 import json
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -218,3 +219,20 @@ def test_info_into_a_closed_pipe_ends_quietly(tmp_path):
     proc.stdout.close()  # before the command prints: its first write meets a closed pipe
     stderr = proc.stderr.read().decode()
     assert proc.wait(timeout=60) == 0 and stderr == ""
+
+
+@pytest.mark.parametrize("engine, loaded", [("compiled", False), ("interpreted", False), ("numba", True)])
+def test_the_step_loop_and_the_whole_run_are_timed_apart(tmp_path, engine, loaded):
+    """The us/step is the step loop's own (no log writing, no machine-code loading); the
+    whole run's seconds and numba's loading come beside it."""
+    path = small_loop(tmp_path, t_final=20.0)
+    res = cli("run", path, "-o", tmp_path / "t.mcap", "--engine", engine)
+    assert res.returncode == 0, res.stderr
+    first = res.stdout.splitlines()[0]
+    match = re.fullmatch(r"loop: 2001 steps of 0\.01 s to t = 20 s in ([\d.]+) s \(the step loop ([\d.]+) s, "
+                         r"([\d.]+) us/step(; machine code loaded in ([\d.]+) s)?; (\w+) engine\)", first)
+    assert match, first
+    whole, loop, us = (float(match.group(i)) for i in (1, 2, 3))
+    assert loop <= whole
+    assert us == pytest.approx(loop / 2001 * 1e6, abs=0.05 + 0.0051 / 2001 * 1e6)  # both rounded as printed
+    assert (match.group(4) is not None) == loaded and match.group(6) == engine
