@@ -22,7 +22,10 @@ def cmd_draw(args) -> int:
 
     from runner.viz.draw import check_format, draw_diagram
 
-    out = check_format(args.output or f"{Path(args.diagram).stem}.svg")  # before loading: a typo costs nothing
+    from runner.cli.output_path import check_output_path
+
+    # before loading: a typo costs nothing
+    out = check_format(check_output_path(args.output or f"{Path(args.diagram).stem}.svg"))
     diagram = load_diagram(args)
     print(draw_diagram(diagram, out))
     return EXIT_OK

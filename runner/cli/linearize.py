@@ -10,7 +10,7 @@ import numpy as np
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
 from runner.cli.exits import EXIT_OK
-from runner.errors import InputError
+from runner.cli.output_path import check_output_path
 
 
 def add_linearize_command(subparsers, common: argparse.ArgumentParser) -> None:
@@ -42,8 +42,8 @@ def model_json(sys, diagram, at: float) -> dict:
 def cmd_linearize(args) -> int:
     from runner.analysis.linearize import linearize
 
-    if args.out is not None and Path(args.out).is_dir():
-        raise InputError(f"output '{args.out}' is a directory")
+    if args.out is not None:
+        check_output_path(args.out)
     diagram = load_diagram(args)
     sys = linearize(diagram, args.input, args.output, args.at)
     model = model_json(sys, diagram, args.at)

@@ -66,6 +66,12 @@ def main(argv: list[str] | None = None) -> int:
         # The reader went away (`runner fmu info X | head`): not an error of ours.
         sys.stderr.close()
         return EXIT_OK
+    except OSError as exc:
+        if exc.filename is None or args.debug:
+            raise
+        # a file named on the command line or in the diagram that cannot be read or written
+        print_error(f"'{exc.filename}': {exc.strerror or exc}")
+        return EXIT_INPUT
     except Exception as exc:  # an unexpected failure still gets one line, not a traceback
         if args.debug:
             raise

@@ -43,8 +43,10 @@ def cmd_plot(args) -> int:
     from runner.errors import InputError
     from runner.viz.plot import PlotError, plot_log
 
+    from runner.cli.output_path import check_output_path
+
     try:
-        out = plot_log(args.log, args.output, args.signals)
+        out = plot_log(args.log, args.output and check_output_path(args.output), args.signals)
     except PlotError as exc:
         raise InputError(str(exc)) from None
     print(out)
@@ -57,11 +59,14 @@ def cmd_animate(args) -> int:
     from runner.viz.animate import animate_log, save_frame
     from runner.viz.plot import PlotError
 
+    from runner.cli.output_path import check_output_path
+
+    output = args.output and check_output_path(args.output)
     try:
         if args.frame is not None:
-            out = save_frame(args.log, args.frame, args.output)
+            out = save_frame(args.log, args.frame, output)
         else:
-            out = animate_log(args.log, args.output, fps=args.fps, duration=args.duration,
+            out = animate_log(args.log, output, fps=args.fps, duration=args.duration,
                               max_frames=args.max_frames)
     except PlotError as exc:
         raise InputError(str(exc)) from None

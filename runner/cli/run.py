@@ -10,8 +10,9 @@ from pathlib import Path
 
 from runner.cli.diagram_args import add_diagram_arguments, load_diagram
 from runner.cli.exits import EXIT_OK
+from runner.cli.output_path import check_output_path
 from runner.cli.validate import native_code
-from runner.errors import InputError, LogFailed, OutputError
+from runner.errors import InputError, LogFailed
 
 
 def add_run_command(subparsers, common: argparse.ArgumentParser) -> None:
@@ -111,28 +112,6 @@ def _start_live(args, diagram, out):
     print(f"live: {live.url} (Foxglove: Open connection -> Foxglove WebSocket); the run starts at the first "
           f"subscription; layout: {layout}", file=sys.stderr, flush=True)
     return live
-
-
-def check_output_path(path) -> Path:
-    """``path`` as the output file of a command, or :class:`OutputError` (exit code 2) naming it.
-
-    A file is written to a temporary name beside it and renamed over it, so the target must
-    be a regular file or not exist: a device node, a FIFO or a socket given as ``-o`` would
-    otherwise be replaced by a file (``-o /dev/null`` as root).
-    """
-    if str(path) == "":
-        raise OutputError("output path is empty")
-    path = Path(path)
-    if path.is_dir():
-        raise OutputError(f"output '{path}' is a directory")
-    if path.exists() and not path.is_file():
-        raise OutputError(f"output '{path}' is not a regular file (a device, FIFO or socket); give a file path")
-    for folder in path.parents:
-        if folder.exists():
-            if not folder.is_dir():
-                raise OutputError(f"output '{path}': '{folder}' is not a folder")
-            break
-    return path
 
 
 def _engine_text(result) -> str:

@@ -23,6 +23,8 @@ def add_ssp_commands(subparsers, common: argparse.ArgumentParser) -> None:
 def cmd_ssp_import(args) -> int:
     from runner.fmu.ssp import import_ssp
 
-    out = import_ssp(args.ssp, args.output, Ts=args.ts, t_final=args.t_final)
+    from runner.cli.output_path import check_output_path
+
+    out = import_ssp(args.ssp, check_output_path(args.output), Ts=args.ts, t_final=args.t_final)
     print(f"{out}: run it with `runner run {out}`")
     return EXIT_OK

@@ -170,12 +170,32 @@ def test_output_that_is_not_a_file_is_refused_and_left_alone(tmp_path):
         (tmp_path, f"error: output '{tmp_path}' is a directory"),
         (a_file / "x.mcap", f"error: output '{a_file / 'x.mcap'}': '{a_file}' is not a folder"),
         ("/proc/x/y.mcap", "error: cannot write the log '/proc/x/y.mcap': No such file or directory"),
+        ("new/", "error: output 'new/' names a folder; give a file path"),
+        ("n" * 300 + ".mcap", f"error: output '{'n' * 300}.mcap': File name too long"),
     ]
     for target, message in cases:
         res = cli("run", diagram, "-o", target, cwd=tmp_path)
         assert (res.returncode, res.stderr.strip()) == (2, message), target
     assert fifo.is_fifo() and a_file.read_text() == "x"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["a_file", "fifo", "loop.json"]
+
+
+@pytest.mark.parametrize("command", ["plot", "draw"])
+def test_pictures_to_odd_outputs_are_refused(tmp_path, command):
+    """The other commands that write a file (-o) keep the same rule, with one line each."""
+    diagram = small_loop(tmp_path, t_final=1.0)
+    source = diagram
+    if command == "plot":
+        source = tmp_path / "l.mcap"
+        assert cli("run", diagram, "-o", source, "--quiet").returncode == 0
+    cases = [
+        ("/dev/null", "error: output '/dev/null' is not a regular file (a device, FIFO or socket); give a file path"),
+        ("/proc/x/y.png", "error: '/proc/x': No such file or directory"),
+        ("pics/", "error: output 'pics/' names a folder; give a file path"),
+    ]
+    for target, message in cases:
+        res = cli(command, source, "-o", target, cwd=tmp_path)
+        assert (res.returncode, res.stderr.strip()) == (2, message), target
 
 
 @contextlib.contextmanager
