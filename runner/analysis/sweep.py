@@ -174,6 +174,8 @@ class SweepSpec:
     batch_size: int = DEFAULT_BATCH_SIZE
     band_points: int = DEFAULT_BAND_POINTS
     allow_user_blocks: bool = False
+    #: Data files (tables) may lie outside the diagram's folder (``--allow-outside-data``).
+    allow_outside_data: bool = False
     #: auto, numba or interpreted (see "Batching limits").
     engine: str = "auto"
 
@@ -254,7 +256,7 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
             raise SweepError(f"--vary {name}: the name is a column of the sample table "
                              f"({', '.join(RESERVED_COLUMNS)}); rename the parameter")
     base = load(path, overrides=overrides, t_final=spec.t_final, seed=spec.seed,
-                allow_user_blocks=spec.allow_user_blocks)
+                allow_user_blocks=spec.allow_user_blocks, allow_outside_data=spec.allow_outside_data)
     for name in names:
         if name not in base.parameters:
             close = difflib.get_close_matches(name, list(base.parameters), n=3)
@@ -268,7 +270,8 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
                              f"(the design-study plants do)")
         block_overrides = {(b, "alpha"): float(spec.alpha) for b in targets}
         base = load(path, overrides=overrides, t_final=spec.t_final, seed=spec.seed,
-                    allow_user_blocks=spec.allow_user_blocks, block_overrides=block_overrides)
+                    allow_user_blocks=spec.allow_user_blocks, block_overrides=block_overrides,
+                    allow_outside_data=spec.allow_outside_data)
     M = design_size(spec.vary)
     n = spec.samples
     if n is None:
@@ -292,7 +295,8 @@ def prepare(spec: SweepSpec, trace: Iterable[int] = ()) -> tuple[Diagram, list[C
         idx = tuple(range(start, min(start + B, n)))
         tasks.append(ChunkTask(
             path=str(path), sha256=sha, overrides=overrides, block_overrides=block_overrides,
-            t_final=spec.t_final, allow_user_blocks=spec.allow_user_blocks, sweep_seed=seed, chunk=c,
+            t_final=spec.t_final, allow_user_blocks=spec.allow_user_blocks,
+            allow_outside_data=spec.allow_outside_data, sweep_seed=seed, chunk=c,
             samples=idx, names=tuple(names), values=tuple(values[i] for i in idx), batchable=batchable,
             plant_columns=plants, band_stride=stride, band_points=points, band_width=band_width,
             trace=tuple(i for i in idx if i in trace), engine=spec.engine))

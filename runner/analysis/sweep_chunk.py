@@ -34,6 +34,7 @@ class ChunkTask:
     block_overrides: dict[tuple[str, str], Any]
     t_final: float | None
     allow_user_blocks: bool
+    allow_outside_data: bool
     sweep_seed: int
     chunk: int
     samples: tuple[int, ...]
@@ -87,7 +88,8 @@ def _groups(task: ChunkTask) -> list[list[int]]:
 
 def _load_group(task: ChunkTask, values: dict[str, Any], seed: int) -> Diagram:
     diagram = load(task.path, overrides={**task.overrides, **values}, t_final=task.t_final, seed=seed,
-                   allow_user_blocks=task.allow_user_blocks, block_overrides=task.block_overrides)
+                   allow_user_blocks=task.allow_user_blocks, block_overrides=task.block_overrides,
+                   allow_outside_data=task.allow_outside_data)
     _check_text(task, diagram.text)  # the text this load used, so no change slips in after the check
     return diagram
 

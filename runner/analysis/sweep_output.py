@@ -30,6 +30,8 @@ def rerun_command(result: SweepResult, sample: int, program: str = "runner") -> 
         argv += ["--engine", row["engine"]]
     if spec.allow_user_blocks:
         argv.append("--allow-user-blocks")
+    if spec.allow_outside_data:
+        argv.append("--allow-outside-data")
     return argv
 
 

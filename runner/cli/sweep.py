@@ -57,6 +57,8 @@ def add_sweep_command(subparsers, common: argparse.ArgumentParser) -> None:
                         "where it can run; default)")
     p.add_argument("--allow-user-blocks", action="store_true",
                    help="allow block types given as 'module:Class' (runs that Python code)")
+    p.add_argument("--allow-outside-data", action="store_true",
+                   help="allow data files (a Table's path) outside the diagram's folder")
     p.set_defaults(handler=cmd_sweep)
 
 
@@ -77,7 +79,8 @@ def cmd_sweep(args) -> int:
                          t_final=args.t_final,
                          batch_size=DEFAULT_BATCH_SIZE if args.batch_size is None else args.batch_size,
                          band_points=DEFAULT_BAND_POINTS if args.band_points is None else args.band_points,
-                         allow_user_blocks=args.allow_user_blocks, engine=args.engine)
+                         allow_user_blocks=args.allow_user_blocks, allow_outside_data=args.allow_outside_data,
+                         engine=args.engine)
         out = Path(args.output)
         if out.exists() and not out.is_dir():
             raise SweepError(f"-o {out}: exists and is not a directory")

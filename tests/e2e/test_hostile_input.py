@@ -283,3 +283,18 @@ def test_a_warning_is_one_line(tmp_path):
     assert res.returncode == 0
     assert res.stderr.splitlines() == [
         "warning: Badly conditioned filter coefficients (numerator): the results may be meaningless"]
+
+
+def test_a_sweep_takes_the_outside_data_flag_too(tmp_path):
+    """`runner sweep` loads the diagram in every chunk: without the flag it refuses the
+    outside table as `run` does, with it the sweep runs and its rerun command keeps it."""
+    (tmp_path / "outside.csv").write_text("0,1\n1,2\n")
+    path = table_diagram(tmp_path, "../outside.csv")
+    refused = cli("sweep", path, "-o", tmp_path / "s1", "--samples", "2", "--alpha", "0.1", cwd=tmp_path)
+    assert refused.returncode == 2 and "pass --allow-outside-data" in refused.stderr
+    ran = cli("sweep", path, "-o", tmp_path / "s2", "--samples", "2", "--alpha", "0.1", "--allow-outside-data",
+              cwd=tmp_path)
+    assert ran.returncode in (0, 1), ran.stderr  # 1: a sample misses its spec, not a refusal
+    assert "Traceback" not in ran.stderr and "outside the diagram's folder" not in ran.stderr
+    summary = json.loads((tmp_path / "s2" / "summary.json").read_text())
+    assert "--allow-outside-data" in json.dumps(summary)
