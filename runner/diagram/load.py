@@ -13,6 +13,7 @@ import difflib
 import json
 import math
 import re
+import warnings
 from dataclasses import dataclass, field
 from functools import cache
 from pathlib import Path
@@ -312,7 +313,10 @@ class _Loader:
             if params is None or factor is None:
                 continue
             try:
-                blocks[block_id] = cls(block_id, params, Ts * factor)
+                with warnings.catch_warnings(record=True) as caught:  # the filters in force still apply
+                    blocks[block_id] = cls(block_id, params, Ts * factor)
+                for w in caught:  # said again with the block it is about
+                    warnings.warn(f"block '{block_id}' ({spec['type']}): {w.message}", w.category, stacklevel=2)
             except BlockError as exc:
                 sub = f".params.{exc.param}" if exc.param else ""
                 self.problem(f"{where}{sub}", f"block '{block_id}' ({spec['type']}): {exc}")

@@ -282,7 +282,8 @@ def test_a_warning_is_one_line(tmp_path):
                          capture_output=True, text=True, timeout=120)
     assert res.returncode == 0
     assert res.stderr.splitlines() == [
-        "warning: Badly conditioned filter coefficients (numerator): the results may be meaningless"]
+        "warning: block 'g' (TransferFunction): Badly conditioned filter coefficients (numerator): the results "
+        "may be meaningless"]
 
 
 def test_a_sweep_takes_the_outside_data_flag_too(tmp_path):
