@@ -78,3 +78,11 @@ class Terminated(Interrupted):
 
     reason = "terminated (SIGTERM)"
     exit_code = 143
+
+
+class HungUp(Interrupted):
+    """SIGHUP (the terminal that ran the command was closed): handled as Ctrl-C, the log
+    finalized, exit code 129."""
+
+    reason = "hung up (SIGHUP)"
+    exit_code = 129

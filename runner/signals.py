@@ -1,4 +1,4 @@
-"""The signals that stop a run (Ctrl-C's SIGINT, SIGTERM) and how a run keeps them at a step boundary.
+"""The signals that stop a run (Ctrl-C's SIGINT, SIGTERM, SIGHUP) and how a run keeps them at a step boundary.
 
 :func:`raise_interrupted` turns them into :class:`~runner.errors.Interrupted` and
 :class:`~runner.errors.Terminated` (the command line installs it); :func:`stops_deferred`
@@ -12,15 +12,19 @@ import signal
 import threading
 from contextlib import contextmanager
 
-from runner.errors import Interrupted, Terminated
+from runner.errors import HungUp, Interrupted, Terminated
 
-STOPS = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name))
-"""The signals a run turns into a finalized log (SIGTERM may be missing on a platform)."""
+_RAISED = {name: cls for name, cls in (("SIGINT", Interrupted), ("SIGTERM", Terminated), ("SIGHUP", HungUp))
+           if hasattr(signal, name)}
+STOPS = tuple(getattr(signal, name) for name in _RAISED)
+"""The signals a run turns into a finalized log (SIGTERM and SIGHUP may be missing on a platform)."""
+_BY_NUMBER = {getattr(signal, name): cls for name, cls in _RAISED.items()}
 
 
 def raise_interrupted(signum, frame) -> None:
-    """SIGINT/SIGTERM handler: raise :class:`Interrupted` or :class:`Terminated` where the main thread is."""
-    raise Terminated() if signum == getattr(signal, "SIGTERM", None) else Interrupted()
+    """Handler of :data:`STOPS`: raise :class:`Interrupted`, :class:`Terminated` or
+    :class:`HungUp` where the main thread is."""
+    raise _BY_NUMBER.get(signum, Interrupted)()
 
 
 @contextmanager

@@ -1,7 +1,8 @@
 """The `runner` command line: the parser of every command, and the one place that turns errors into exit codes.
 
 Exit codes (:mod:`runner.cli.exits`): 0 success, 1 simulation failure, 2 invalid input
-(diagram, file, option), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM). Errors are one line each, without a
+(diagram, file, option), 130 interrupted (Ctrl-C), 143 terminated (SIGTERM), 129 hung up
+(SIGHUP). Errors are one line each, without a
 traceback unless ``--debug``.
 """
 

@@ -61,23 +61,24 @@ def assert_whole_log(out: Path, status: str, at_least: int, why="") -> runner.Ru
 
 @pytest.mark.slow
 @pytest.mark.parametrize("to_group", [False, True], ids=["process", "group"])
-def test_sigterm_finalizes_the_log_with_exit_143(tmp_path, to_group):
-    """SIGTERM (kill, timeout, a cancelled CI job), to the run or to its whole process group
-    (the writer process ignores it and finishes the file)."""
+@pytest.mark.parametrize("signum, code, reason", [(signal.SIGTERM, 143, "terminated (SIGTERM)"),
+                                                  (signal.SIGHUP, 129, "hung up (SIGHUP)")], ids=["TERM", "HUP"])
+def test_a_stop_signal_finalizes_the_log(tmp_path, to_group, signum, code, reason):
+    """SIGTERM (kill, timeout, a cancelled CI job) or SIGHUP (the terminal closed), to the
+    run or to its whole process group (the writer process ignores both and finishes the file)."""
     proc, out, mark = start_run(tmp_path, start_new_session=True)
     wait_for_file(mark, proc)
     if to_group:
         assert wait_until(lambda: children_of(proc.pid))
-        os.killpg(proc.pid, signal.SIGTERM)
+        os.killpg(proc.pid, signum)
     else:
-        proc.send_signal(signal.SIGTERM)
+        proc.send_signal(signum)
     stderr = finish(proc)
-    assert proc.returncode == 143, stderr
+    assert proc.returncode == code, stderr
     assert "Traceback" not in stderr
-    assert [line for line in stderr.splitlines() if line] == [f"log: {out} (finalized up to the stop)",
-                                                              "terminated (SIGTERM)"]
+    assert [line for line in stderr.splitlines() if line] == [f"log: {out} (finalized up to the stop)", reason]
     log = assert_whole_log(out, "interrupted", 1000, f"mark {mark.read_text()} {stderr}")
-    assert log.metadata["run_status"]["message"] == "terminated (SIGTERM)"
+    assert log.metadata["run_status"]["message"] == reason
 
 
 @pytest.mark.slow
