@@ -42,10 +42,6 @@ class RunResult:
     load_seconds: float = 0.0
 
 
-_LOG_CHUNK_STEPS = 1000
-"""Steps a run's log buffers before they go to the writer process."""
-
-
 class Tap(Protocol):
     """Something that watches ports over a run: ``feed(t, values)`` per chunk of steps.
 
@@ -105,13 +101,8 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
         n = plan.n_steps + 1
         tap_cols = plan.columns(tapped)
         # each tap's columns within the tapped ones
-        where = {}
-        col = 0
-        for port in tapped:
-            w = plan.offsets[port][1]
-            where[port] = np.arange(col, col + w)
-            col += w
-        picks = [np.concatenate([where[p] for p in tap.ports]) for tap in taps]
+        position = {c: i for i, c in enumerate(tap_cols.tolist())}
+        picks = [np.array([position[c] for c in plan.columns(tap.ports).tolist()], dtype=int) for tap in taps]
         # Before the log opens, so an engine that cannot run leaves no file; numba's
         # machine code is made (or loaded) at the first step, with the log open.
         # without a log, the compiled rows need only the tapped columns
@@ -211,7 +202,7 @@ def simulate(diagram: Diagram, *, log_path=None, record: list[Port] | None = Non
 
 
 def _open_log(plan: Plan, path, metadata: dict[str, str] | None):
-    from runner.log.writer import ChannelSpec, McapLog  # mcap only for a run that logs
+    from runner.log.writer import DEFAULT_CHUNK_STEPS, ChannelSpec, McapLog  # mcap only for a run that logs
 
     diagram = plan.diagram
     by_block: dict[str, list[tuple[str, int, int]]] = {}
@@ -235,9 +226,9 @@ def _open_log(plan: Plan, path, metadata: dict[str, str] | None):
     }
     # A run longer than a buffer gets its writer process from the start, so a crash of this
     # process (a segfault in an FMU, SIGKILL) at any step leaves a log the writer finalizes.
-    background = True if diagram.n_steps + 1 > _LOG_CHUNK_STEPS else None
+    background = True if diagram.n_steps + 1 > DEFAULT_CHUNK_STEPS else None
     return McapLog(path, channels=channels, row_width=plan.S.shape[1], diagram_text=diagram.text,
-                   diagram_name=diagram.name, metadata=meta, chunk_steps=_LOG_CHUNK_STEPS, background=background)
+                   diagram_name=diagram.name, metadata=meta, background=background)
 
 
 def jsonable(value):

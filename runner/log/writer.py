@@ -117,6 +117,8 @@ _CHUNK_BYTES = 1024 * 1024
 """MCAP chunk size (uncompressed bytes): the mcap Writer's default, stated so tests can shrink it."""
 _POLL_STEPS = 64
 """Steps between looks at the writer process's answers while chunks wait for it."""
+DEFAULT_CHUNK_STEPS = 1000
+"""Steps buffered before they are written or handed to the writer process."""
 _HOLD_SECONDS = 0.5
 """Longest time a step waits in the buffer before it is written or handed to the writer
 process, so a slow run (an FMU taking a second per step) loses little to a crash."""
@@ -166,7 +168,7 @@ class McapLog:
 
     def __init__(self, path: str | os.PathLike, *, channels: list[ChannelSpec], row_width: int,
                  diagram_text: str, diagram_name: str, metadata: dict[str, str],
-                 chunk_steps: int = 1000, background: bool | None = None,
+                 chunk_steps: int = DEFAULT_CHUNK_STEPS, background: bool | None = None,
                  start_method: str | None = None):
         self.path = os.fspath(path)
         row_width = int(row_width)
@@ -321,8 +323,7 @@ class McapLog:
             try:
                 self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
             except OSError as exc:
-                self._give_up(self._write_failed(exc))
-                raise self._failed from None
+                raise self._write_failed(exc) from None
             self._n = 0
             return
         self._n = 0
@@ -331,15 +332,13 @@ class McapLog:
         try:
             self._process.submit(times, seqs, rows)
         except LogWriterError as exc:
-            self._give_up(self._salvaged(exc))
-            raise self._failed from None
+            raise self._salvaged(exc) from None
 
     def _poll_process(self, drain: bool = False) -> None:
         try:
             (self._process.drain if drain else self._process.poll)()
         except LogWriterError as exc:
-            self._give_up(self._salvaged(exc))
-            raise self._failed from None
+            raise self._salvaged(exc) from None
 
     def _maybe_go_background(self) -> None:
         import multiprocessing
@@ -355,22 +354,26 @@ class McapLog:
         except OSError:
             self._out = McapFile(self._spec, fast=False)
 
-    def _give_up(self, exc: LogWriterError) -> None:
+    def _give_up(self, exc: LogWriterError) -> LogWriterError:
         self._closed = True
         self._failed = exc
+        return exc
 
     def _write_failed(self, exc: OSError) -> LogWriterError:
-        """This process could not write the file (a full disk, say): the file is removed."""
+        """This process could not write the file (a full disk, say): the file is removed, the
+        log given up; the error to raise."""
         if self._out is not None:
             self._out.close_file()
             self._out = None
         _remove(self.part_path)
-        return LogWriterError(f"cannot write the log {self.path}: {exc.strerror or exc}; the partial log was removed")
+        return self._give_up(
+            LogWriterError(f"cannot write the log {self.path}: {exc.strerror or exc}; the partial log was removed"))
 
     def _salvaged(self, exc: LogWriterError, message: str = "") -> LogWriterError:
         """The writer process failed: finalize the log from its ``.part`` and the steps this
         process still holds (:func:`~runner.log.salvage.salvage`), status ``"error"``, the
-        run's own ``message`` (if it was closing) and the writer's failure; the error to raise."""
+        run's own ``message`` (if it was closing) and the writer's failure; the log is given
+        up, and the error to raise returned."""
         from runner.log.salvage import salvage
 
         process, self._process = self._process, None
@@ -384,8 +387,9 @@ class McapLog:
                             "; ".join(m for m in (message, str(exc)) if m))
         except OSError as err:
             _remove(self.part_path)
-            return LogWriterError(f"{exc}; the log could not be finalized ({err.strerror or err}) and was removed")
-        return LogWriterError(f"{exc}; the log was finalized with its {steps} steps")
+            return self._give_up(
+                LogWriterError(f"{exc}; the log could not be finalized ({err.strerror or err}) and was removed"))
+        return self._give_up(LogWriterError(f"{exc}; the log was finalized with its {steps} steps"))
 
     def flush(self) -> None:
         """Write the buffered steps now; with a writer process, wait until it has them all, so
@@ -424,8 +428,7 @@ class McapLog:
                     self._out.write_rows(self._times[:n], self._seqs[:n], self._rows[:n])
                     self._out.finish(status, message, self.steps)
                 except OSError as exc:
-                    self._give_up(self._write_failed(exc))
-                    raise self._failed from None
+                    raise self._write_failed(exc) from None
                 finally:
                     if self._out is not None:
                         self._out.close_file()
@@ -436,8 +439,7 @@ class McapLog:
                         self._process.submit(self._times[:n], self._seqs[:n], self._rows[:n])
                     self._process.finish(status, message, self.steps)
                 except LogWriterError as exc:
-                    self._give_up(self._salvaged(exc, message))
-                    raise self._failed from None
+                    raise self._salvaged(exc, message) from None
                 self._abandon()
             os.replace(self.part_path, self.path)
 

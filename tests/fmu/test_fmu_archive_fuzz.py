@@ -25,7 +25,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from runner.cli.main import main
-from tests.fmu_fixtures import build_events_fmu
+from tests.fmu_fixtures import events_fmu  # noqa: F401 (a fixture)
 
 ROOT = Path(__file__).resolve().parents[2]
 def fuzz(examples: int) -> settings:
@@ -40,10 +40,6 @@ XML_EDITS = [
     ('modelIdentifier="Events"', 'modelIdentifier="../../evil"'), ('dependencies="1 7"', 'dependencies="99"'),
     ('<ModelExchange modelIdentifier="Events"/>', ''), ('index="5"', 'index="500"'),
 ]
-
-
-def _base(tmp_path_factory) -> bytes:
-    return build_events_fmu(tmp_path_factory.mktemp("fuzz-base")).read_bytes()
 
 
 @st.composite
@@ -95,8 +91,8 @@ def assert_clean_end(code: int, stderr: str) -> None:
     assert all(line.startswith(("error:", "warning:")) for line in stderr.splitlines() if line), stderr
 
 
-def test_fmu_info_on_mutated_archives(tmp_path_factory, monkeypatch):
-    base = _base(tmp_path_factory)
+def test_fmu_info_on_mutated_archives(tmp_path_factory, monkeypatch, events_fmu):  # noqa: F811
+    base = events_fmu.read_bytes()
     work = tmp_path_factory.mktemp("fuzz-info")
     monkeypatch.setenv("FMU_RUNNER_CACHE", str(work / "cache"))
     monkeypatch.chdir(work)
@@ -115,9 +111,9 @@ def test_fmu_info_on_mutated_archives(tmp_path_factory, monkeypatch):
     check()
 
 
-def test_validate_and_run_on_mutated_archives(tmp_path_factory):
+def test_validate_and_run_on_mutated_archives(tmp_path_factory, events_fmu):  # noqa: F811
     """As processes: a diagram whose FMU is mutated, validated and run for a few steps."""
-    base = _base(tmp_path_factory)
+    base = events_fmu.read_bytes()
     work = tmp_path_factory.mktemp("fuzz-run")
     (work / "d.json").write_text(json.dumps({
         "name": "fuzz", "Ts": 0.01, "t_final": 0.05,

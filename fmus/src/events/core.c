@@ -125,3 +125,21 @@ int event_do_step(EventInstance *inst, double t, double h)
     inst->last_successful_time = end;
     return 0;
 }
+
+void event_set_states(EventInstance *inst, const double *x, size_t n) { memcpy(inst->v, x, n * sizeof(double)); }
+
+void event_get_states(const EventInstance *inst, double *x, size_t n) { memcpy(x, inst->v, n * sizeof(double)); }
+
+void event_derivatives(EventInstance *inst, double *dx, size_t n)
+{
+    MODEL.compute(inst->v, inst->time);
+    memcpy(dx, inst->v + MODEL.n_states, n * sizeof(double));
+}
+
+void event_indicators(const EventInstance *inst, double *z) { MODEL.indicators(inst->v, inst->time, z); }
+
+void event_nominals(double *x, size_t n)
+{
+    for (size_t i = 0; i < n; i++)
+        x[i] = 1.0;
+}

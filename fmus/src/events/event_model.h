@@ -12,6 +12,8 @@
 #ifndef EVENT_MODEL_H
 #define EVENT_MODEL_H
 
+#include <stddef.h>
+
 typedef struct {
     unsigned int vr;
     int offset; /* index of the first value in v */
@@ -62,5 +64,11 @@ void event_update(EventInstance *inst, int *states_changed, int *terminate, int 
  * step ends; returns 1 if the model asked to terminate (inst->last_successful_time says when) */
 int event_do_step(EventInstance *inst, double t, double h);
 void event_fail(EventInstance *inst, const char *text);
+/* model exchange, the same in both ABIs: states in and out, derivatives, event indicators */
+void event_set_states(EventInstance *inst, const double *x, size_t n);
+void event_get_states(const EventInstance *inst, double *x, size_t n);
+void event_derivatives(EventInstance *inst, double *dx, size_t n);
+void event_indicators(const EventInstance *inst, double *z);
+void event_nominals(double *x, size_t n);
 
 #endif

@@ -168,38 +168,11 @@ fmi2Status fmi2CompletedIntegratorStep(fmi2Component c, fmi2Boolean nosave, fmi2
 
 fmi2Status fmi2SetTime(fmi2Component c, fmi2Real t) { CORE(c)->time = t; return fmi2OK; }
 
-fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n)
-{
-    memcpy(CORE(c)->v, x, n * sizeof(double));
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n)
-{
-    EventInstance *inst = CORE(c);
-    MODEL.compute(inst->v, inst->time);
-    memcpy(dx, inst->v + MODEL.n_states, n * sizeof(double));
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t n)
-{
-    MODEL.indicators(CORE(c)->v, CORE(c)->time, z);
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t n)
-{
-    memcpy(x, CORE(c)->v, n * sizeof(double));
-    return fmi2OK;
-}
-
-fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t n)
-{
-    for (size_t i = 0; i < n; i++)
-        x[i] = 1.0;
-    return fmi2OK;
-}
+fmi2Status fmi2SetContinuousStates(fmi2Component c, const fmi2Real x[], size_t n) { event_set_states(CORE(c), x, n); return fmi2OK; }
+fmi2Status fmi2GetDerivatives(fmi2Component c, fmi2Real dx[], size_t n) { event_derivatives(CORE(c), dx, n); return fmi2OK; }
+fmi2Status fmi2GetEventIndicators(fmi2Component c, fmi2Real z[], size_t n) { event_indicators(CORE(c), z); return fmi2OK; }
+fmi2Status fmi2GetContinuousStates(fmi2Component c, fmi2Real x[], size_t n) { event_get_states(CORE(c), x, n); return fmi2OK; }
+fmi2Status fmi2GetNominalsOfContinuousStates(fmi2Component c, fmi2Real x[], size_t n) { event_nominals(x, n); return fmi2OK; }
 
 /* -- co-simulation -- */
 fmi2Status fmi2SetRealInputDerivatives(fmi2Component c, const fmi2ValueReference vr[], size_t n,

@@ -230,38 +230,11 @@ fmi3Status fmi3CompletedIntegratorStep(fmi3Instance c, fmi3Boolean nosave, fmi3B
 
 fmi3Status fmi3SetTime(fmi3Instance c, fmi3Float64 t) { CORE(c)->time = t; return fmi3OK; }
 
-fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n)
-{
-    memcpy(CORE(c)->v, x, n * sizeof(double));
-    return fmi3OK;
-}
-
-fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n)
-{
-    EventInstance *inst = CORE(c);
-    MODEL.compute(inst->v, inst->time);
-    memcpy(dx, inst->v + MODEL.n_states, n * sizeof(double));
-    return fmi3OK;
-}
-
-fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n)
-{
-    MODEL.indicators(CORE(c)->v, CORE(c)->time, z);
-    return fmi3OK;
-}
-
-fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n)
-{
-    memcpy(x, CORE(c)->v, n * sizeof(double));
-    return fmi3OK;
-}
-
-fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n)
-{
-    for (size_t i = 0; i < n; i++)
-        x[i] = 1.0;
-    return fmi3OK;
-}
+fmi3Status fmi3SetContinuousStates(fmi3Instance c, const fmi3Float64 x[], size_t n) { event_set_states(CORE(c), x, n); return fmi3OK; }
+fmi3Status fmi3GetContinuousStateDerivatives(fmi3Instance c, fmi3Float64 dx[], size_t n) { event_derivatives(CORE(c), dx, n); return fmi3OK; }
+fmi3Status fmi3GetEventIndicators(fmi3Instance c, fmi3Float64 z[], size_t n) { event_indicators(CORE(c), z); return fmi3OK; }
+fmi3Status fmi3GetContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) { event_get_states(CORE(c), x, n); return fmi3OK; }
+fmi3Status fmi3GetNominalsOfContinuousStates(fmi3Instance c, fmi3Float64 x[], size_t n) { event_nominals(x, n); return fmi3OK; }
 
 fmi3Status fmi3GetNumberOfEventIndicators(fmi3Instance c, size_t *n) { *n = (size_t)MODEL.n_indicators; return fmi3OK; }
 fmi3Status fmi3GetNumberOfContinuousStates(fmi3Instance c, size_t *n) { *n = (size_t)MODEL.n_states; return fmi3OK; }
